@@ -1,0 +1,3 @@
+"""Subcommands of the material and FE stage."""
+
+COMMANDS: list = []
