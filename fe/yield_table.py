@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
+
+from forgerl.errors import InputError
 
 
 @dataclass(frozen=True)
@@ -21,3 +25,92 @@ class YieldTable:
     plastic_strain: np.ndarray
     log10_rate: np.ndarray
     stress_mpa: np.ndarray
+
+    def __post_init__(self) -> None:
+        if self.stress_mpa.shape != (self.plastic_strain.size, self.log10_rate.size):
+            raise ValueError(
+                f"stress_mpa shape {self.stress_mpa.shape} does not match the grids "
+                f"({self.plastic_strain.size}, {self.log10_rate.size})"
+            )
+
+    def kernel_args(self) -> tuple[float, float, float, float, np.ndarray]:
+        """(strain origin, strain step, log10-rate origin, log10-rate step, stress) for the Numba kernels.
+
+        A single-point grid gets step 1 (any lookup lands on its only node).
+        """
+
+        def step(grid: np.ndarray) -> float:
+            return float(grid[1] - grid[0]) if grid.size > 1 else 1.0
+
+        return (
+            float(self.plastic_strain[0]),
+            step(self.plastic_strain),
+            float(self.log10_rate[0]),
+            step(self.log10_rate),
+            np.ascontiguousarray(self.stress_mpa, dtype=np.float64),
+        )
+
+    def __call__(self, plastic_strain: float, rate_per_s: float) -> float:
+        """Bilinear yield stress (MPa) at ε̄p and ε̄̇p (1/s), edge values held outside the grids."""
+        from forgerl.fe.kernels import yield_stress
+
+        e0, de, r0, dr, table = self.kernel_args()
+        log_rate = math.log10(max(rate_per_s, 1e-300))
+        return float(yield_stress(plastic_strain, log_rate, e0, de, r0, dr, table)[0])
+
+
+FLOW_CURVE_POINTS = 401
+"""Points of the uniform plastic-strain grid a flow curve is resampled on."""
+
+
+def rate_independent_table(plastic_strain: np.ndarray, stress_mpa: np.ndarray) -> YieldTable:
+    """A rate-independent YieldTable from a flow curve (plastic strain, stress in MPa).
+
+    The curve is resampled linearly on a uniform grid from 0 to its last strain; before its first point
+    the first stress is held. Raises InputError naming the first non-increasing strain or non-positive stress.
+    """
+    strain = np.asarray(plastic_strain, dtype=np.float64)
+    stress = np.asarray(stress_mpa, dtype=np.float64)
+    if strain.ndim != 1 or strain.shape != stress.shape or strain.size < 2:
+        raise InputError(f"a flow curve needs two equal-length columns of ≥ 2 points, got {strain.size}")
+    if not (np.all(np.isfinite(strain)) and np.all(np.isfinite(stress))):
+        raise InputError("a flow curve holds a non-finite value")
+    bad = np.flatnonzero(np.diff(strain) <= 0.0)
+    if bad.size:
+        k = int(bad[0]) + 1
+        raise InputError(
+            f"flow-curve plastic strain must increase: row {k + 1} has {strain[k]!r} after {strain[k - 1]!r}"
+        )
+    if strain[0] < 0.0:
+        raise InputError(f"flow-curve plastic strain must be ≥ 0, got {strain[0]!r}")
+    nonpositive = np.flatnonzero(stress <= 0.0)
+    if nonpositive.size:
+        k = int(nonpositive[0])
+        raise InputError(f"flow-curve stress must be > 0 MPa: row {k + 1} has {stress[k]!r}")
+    grid = np.linspace(0.0, strain[-1], FLOW_CURVE_POINTS)
+    return YieldTable(
+        plastic_strain=grid,
+        log10_rate=np.zeros(1),
+        stress_mpa=np.ascontiguousarray(np.interp(grid, strain, stress)[:, None]),
+    )
+
+
+def load_flow_curve_csv(path: str | Path) -> YieldTable:
+    """Read a CSV of (plastic strain, stress MPa) rows, an optional text header, into a rate-independent table."""
+    try:
+        rows = [line for line in Path(path).read_text().splitlines() if line.strip()]
+    except OSError as error:
+        raise InputError(f"cannot read flow curve {str(path)!r}: {error.strerror}") from None
+    values: list[tuple[float, float]] = []
+    for number, line in enumerate(rows, start=1):
+        cells = [c.strip() for c in line.replace(";", ",").split(",")]
+        try:
+            values.append((float(cells[0]), float(cells[1])))
+        except (ValueError, IndexError):
+            if number == 1 and not values:
+                continue  # header row
+            raise InputError(f"flow curve {str(path)!r} line {number}: {line!r} is not two numbers") from None
+    if not values:
+        raise InputError(f"flow curve {str(path)!r} holds no data rows")
+    strain, stress = np.array(values).T
+    return rate_independent_table(strain, stress)

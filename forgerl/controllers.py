@@ -1,0 +1,222 @@
+"""Baseline controllers (the Controller seam), shared by the evaluation and the dataset generator.
+
+- ``ConstantStrainRate``: holds the global strain rate at 0.0013 1/s (SPEC §7's 615 s reference).
+- ``FixedProfile``: the paper's open-loop acceleration profile (cylinder logistic, bone with reset, SPEC §3).
+- ``PID`` on the measurable stress estimate σ̂ = F/A(d), A from volume conservation (``stress="estimate"``):
+  what a press with a load cell and a stroke sensor can run.
+- ``PID`` on the element stress σ itself (``stress="element"``, name ``privileged-pid``): no press can
+  measure σ, so this is a **privileged best-case reference**, flagged ``privileged = True`` and reported
+  as such in every table and figure.
+
+The PIDs act on the logarithm of the global strain rate. The flow stress follows σ ∝ ε̇^m (m ≈ 0.5 on
+this material), so ln σ is close to linear in ln ε̇ and one set of gains works from 0.0013 to 0.05 1/s
+and on both geometries, where gains on the velocity itself would have to be scheduled. With the relative
+error e_k = (σ_goal − s_k)/σ_goal (s = σ̂ or σ), the velocity form
+
+    ln ε̇_{k+1} = ln ε̇_k + Kp·(e_k − e_{k−1}) + Ki·e_k + Kd·(e_k − 2e_{k−1} + e_{k−2})
+
+is anchored to the strain rate the press actually ran (v_k/h_k), so the press limit on |Δv| cannot wind
+the integral up. The new velocity is ε̇_{k+1} times the mid-interval height.
+
+Tuning (done once, ``tune_pid``): on the homogeneous process (``forgerl.fe.homogeneous``) and the
+material model at the median scale λ = 1.115 (the surface the goal stress is defined on) plus the two
+ends of the training range (0.95, 1.28), a grid over Kp ∈ {0, 0.25, 0.5, 1}, Ki ∈ {0.1, 0.2, 0.3, 0.5,
+0.75, 1}, Kd ∈ {0, 0.25} ranks the gains by the mean episode reward over the three surfaces (the paper's
+reward, SPEC §5), ties broken by the smaller total variation of the die velocity. The same procedure is
+used for σ̂ (cylinder) and σ (cylinder), and the gains are then used for both geometries. The results are
+``PID_GAINS`` and ``PRIVILEGED_PID_GAINS``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+from forgerl.errors import InputError
+from forgerl.process import (
+    CONTROL_INTERVAL_S,
+    GOAL_STRESS_MPA,
+    INITIAL_STRAIN_RATE,
+    Geometry,
+    Measurement,
+)
+
+
+def _mid_interval_height_mm(geometry: Geometry, m: Measurement) -> float:
+    """Half-height (mm) half an interval ahead at the current velocity: the height the next interval's
+    strain rate is computed on."""
+    return geometry.half_height_mm - m.displacement_mm - 0.5 * m.die_velocity_mm_s * CONTROL_INTERVAL_S
+
+
+class ConstantStrainRate:
+    """Keeps the global strain rate at ``rate_per_s`` (default 0.0013 1/s): v = ε̇·h at mid-interval."""
+
+    privileged = False
+
+    def __init__(self, rate_per_s: float = INITIAL_STRAIN_RATE) -> None:
+        self.name = "constant-rate"
+        self.rate_per_s = rate_per_s
+        self._geometry: Geometry | None = None
+
+    def reset(self, geometry: Geometry) -> None:
+        self._geometry = geometry
+
+    def act(self, history: Sequence[Measurement]) -> float:
+        assert self._geometry is not None, "reset() first"
+        m = history[-1]
+        return self.rate_per_s * _mid_interval_height_mm(self._geometry, m) - m.die_velocity_mm_s
+
+
+class FixedProfile:
+    """The paper's fixed acceleration profile (``forgerl.fe.profiles.fixed_profile``), open loop in time.
+
+    Each interval takes the profile's velocity at the interval's midpoint, so the displacement of an
+    interval matches the profile's to second order.
+    """
+
+    privileged = False
+
+    def __init__(self) -> None:
+        self.name = "fixed-profile"
+        self._profile: object | None = None
+
+    def reset(self, geometry: Geometry) -> None:
+        from forgerl.fe.profiles import fixed_profile
+
+        self._profile = fixed_profile(geometry)
+
+    def act(self, history: Sequence[Measurement]) -> float:
+        assert self._profile is not None, "reset() first"
+        m = history[-1]
+        target = self._profile.die_velocity_at_time(m.time_s + 0.5 * CONTROL_INTERVAL_S)  # type: ignore[attr-defined]
+        return float(target) - m.die_velocity_mm_s
+
+
+@dataclass(frozen=True)
+class PIDGains:
+    """Gains of the log-strain-rate PID (module docstring), all dimensionless.
+
+    :param kp: proportional gain on the change of the relative stress error.
+    :param ki: integral gain: change of ln ε̇ per unit relative error per interval.
+    :param kd: derivative gain on the second difference of the relative error.
+    """
+
+    kp: float
+    ki: float
+    kd: float = 0.0
+
+    def __post_init__(self) -> None:
+        if min(self.kp, self.ki, self.kd) < 0.0:
+            raise InputError(f"PID gains must be ≥ 0, got {self}")
+
+
+PID_GAINS = PIDGains(kp=0.5, ki=0.5, kd=0.0)
+"""Gains of the press PID on σ̂ = F/A(d), from ``tune_pid`` (module docstring)."""
+
+PRIVILEGED_PID_GAINS = PIDGains(kp=0.5, ki=0.5, kd=0.0)
+"""Gains of the privileged PID on σ, from ``tune_pid`` (module docstring)."""
+
+
+def stress_estimate_mpa(geometry: Geometry, m: Measurement) -> float:
+    """Measurable stress estimate σ̂ = F/A(d) (MPa): die force over the homogeneous contact area."""
+    from forgerl.fe.homogeneous import nominal_contact_area_mm2
+
+    return m.force_n / nominal_contact_area_mm2(geometry, m.displacement_mm)
+
+
+class PID:
+    """PID on the log strain rate (module docstring).
+
+    :param gains: the three gains.
+    :param stress: ``"estimate"`` for σ̂ = F/A(d) (a press controller) or ``"element"`` for the element
+        stress σ (privileged best-case reference).
+    :param goal_mpa: target stress (MPa), the paper's 61 MPa by default.
+    :param name: name in reports; defaults to ``pid`` / ``privileged-pid``.
+    """
+
+    def __init__(
+        self,
+        gains: PIDGains,
+        stress: str = "estimate",
+        goal_mpa: float = GOAL_STRESS_MPA,
+        name: str | None = None,
+    ) -> None:
+        if stress not in ("estimate", "element"):
+            raise InputError(f"unknown PID stress signal {stress!r}; allowed: estimate, element")
+        self.gains = gains
+        self.stress = stress
+        self.goal_mpa = goal_mpa
+        self.privileged = stress == "element"
+        self.name = name or ("privileged-pid" if self.privileged else "pid")
+        self._geometry: Geometry | None = None
+        self._errors: list[float] = []
+
+    def reset(self, geometry: Geometry) -> None:
+        self._geometry = geometry
+        self._errors = [0.0, 0.0]
+
+    def act(self, history: Sequence[Measurement]) -> float:
+        g = self._geometry
+        assert g is not None, "reset() first"
+        m = history[-1]
+        measured = m.element_stress_mpa if self.privileged else stress_estimate_mpa(g, m)
+        error = (self.goal_mpa - measured) / self.goal_mpa
+        e1, e2 = self._errors
+        step = self.gains.kp * (error - e1) + self.gains.ki * error + self.gains.kd * (error - 2 * e1 + e2)
+        self._errors = [error, e1]
+        rate = max(m.die_velocity_mm_s, 1e-9) / (g.half_height_mm - m.displacement_mm)
+        return rate * math.exp(step) * _mid_interval_height_mm(g, m) - m.die_velocity_mm_s
+
+
+CONTROLLERS: dict[str, Callable[[], object]] = {
+    "constant-rate": ConstantStrainRate,
+    "fixed-profile": FixedProfile,
+    "pid": lambda: PID(PID_GAINS, "estimate"),
+    "privileged-pid": lambda: PID(PRIVILEGED_PID_GAINS, "element"),
+}
+"""Baseline controllers by name; ``privileged-pid`` is the best-case reference (reads σ)."""
+
+
+def controller_by_name(name: str):  # -> Controller
+    """A fresh baseline controller; raises InputError naming the allowed ones."""
+    try:
+        factory = CONTROLLERS[name]
+    except KeyError:
+        raise InputError(f"unknown controller {name!r}; allowed: {', '.join(CONTROLLERS)}") from None
+    return factory()
+
+
+PID_TUNING_GRID = {
+    "kp": (0.0, 0.25, 0.5, 1.0),
+    "ki": (0.1, 0.2, 0.3, 0.5, 0.75, 1.0),
+    "kd": (0.0, 0.25),
+}
+PID_TUNING_SCALES = (0.95, 1.115, 1.28)
+
+
+def tune_pid(geometry: Geometry, stress: str) -> list[tuple[PIDGains, float, float]]:
+    """The tuning procedure of the module docstring on the homogeneous process.
+
+    :returns: (gains, mean episode reward, mean total variation of v in mm/s), best first.
+    """
+    from forgerl.episode import SURFACE_STRAIN_MAX, make_process, run_episode
+    from forgerl.fe.surface import base_surface
+    from forgerl.rl.metrics import episode_metrics
+
+    process = make_process(geometry, "homogeneous")
+    surfaces = [base_surface(SURFACE_STRAIN_MAX[geometry.name], scale) for scale in PID_TUNING_SCALES]
+    ranked = []
+    for kp, ki, kd in itertools.product(*PID_TUNING_GRID.values()):
+        gains = PIDGains(kp, ki, kd)
+        rows = [episode_metrics(run_episode(process, PID(gains, stress), s)) for s in surfaces]
+        ranked.append(
+            (
+                gains,
+                sum(r["episode_reward"] for r in rows) / len(rows),
+                sum(r["velocity_total_variation_mm_s"] for r in rows) / len(rows),
+            )
+        )
+    ranked.sort(key=lambda row: (-row[1], row[2]))
+    return ranked
