@@ -53,7 +53,8 @@ def plot_surface(surface: FlowStressSurface, path_on_surface: ConstantPeakStress
 def plot_layers(surface: FlowStressSurface, out: Path) -> Path:
     """Fig. 9: the three Gaussian rough layers of one surface."""
     fig, axes = plt.subplots(1, 3, figsize=(13, 4))
-    extent = (np.log10(surface.strain_rate[0]), np.log10(surface.strain_rate[-1]), surface.strain[0], surface.strain[-1])
+    log_rate = np.log10(surface.strain_rate)
+    extent = (log_rate[0], log_rate[-1], surface.strain[0], surface.strain[-1])
     titles = ("layer 1: softening level (cl = {:.2f})", "layer 2: large-scale oscillations (cl = {:.2f})",
               "layer 3: small-scale roughness (cl = {:.2f})")
     for i, (ax, layer, title) in enumerate(zip(axes, surface.layers, titles)):

@@ -187,7 +187,9 @@ def _grid_position(x: np.ndarray, start: float, step: float, n: int) -> np.ndarr
 
 
 @lru_cache(maxsize=8)
-def _cached_base(strain_max: float, n_e: int, n_r: int, rate_lo: float, rate_hi: float, material: MaterialParameters) -> np.ndarray:
+def _cached_base(
+    strain_max: float, n_e: int, n_r: int, rate_lo: float, rate_hi: float, material: MaterialParameters
+) -> np.ndarray:
     strain = np.linspace(0.0, strain_max, n_e)
     rate = np.geomspace(rate_lo, rate_hi, n_r)
     base = flow_stress(strain[:, None], rate[None, :], material)
@@ -230,7 +232,9 @@ def base_surface(
     )
 
 
-def correlated_field(rng: np.random.Generator, shape: tuple[int, int], wavenumber_scale: tuple[float, float], cl: float) -> np.ndarray:
+def correlated_field(
+    rng: np.random.Generator, shape: tuple[int, int], wavenumber_scale: tuple[float, float], cl: float
+) -> np.ndarray:
     """White noise filtered in the FFT domain by exp(-(kx² + ky²)/(cl²/2)), normalised to max |r| = 1.
 
     ``wavenumber_scale`` converts FFT indices to cycles per reference extent along each axis.
