@@ -4,9 +4,14 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from forgerl.cli import Command, Figures
-from forgerl.process import INITIAL_STRAIN_RATE, geometry_by_name
+from forgerl.errors import InputError
+from forgerl.process import GEOMETRIES, INITIAL_STRAIN_RATE, geometry_by_name
+
+if TYPE_CHECKING:
+    from forgerl.fe.process import FESettings
 
 
 def _positive_int(text: str) -> int:
@@ -123,10 +128,99 @@ def _run_profile(args: argparse.Namespace) -> Figures:
     return figures
 
 
+def _configure_simulate(p: argparse.ArgumentParser) -> None:
+    from forgerl.fe.simulate import CSV_COLUMNS, PROGRAMS
+
+    p.add_argument("--geometry", required=True, help=f"one of: {', '.join(GEOMETRIES)}")
+    p.add_argument("--controller", required=True, help=f"velocity program, one of: {', '.join(PROGRAMS)}")
+    p.add_argument("--velocity", type=float, metavar="MM_S",
+                   help="die velocity of constant-velocity (mm/s per die; default: 0.0013 1/s on the initial height)")
+    p.add_argument("--scale", type=float, help="fix λ_global of the surface; drawn from the seed otherwise")
+    p.add_argument("--mesh", metavar="NRxNZ", help="FE mesh (default: 20x32 cylinder, 96x16 bone)")
+    p.add_argument("--friction", type=float, default=0.1, metavar="MU", help="Coulomb friction μ (default 0.1)")
+    p.add_argument("--E", type=float, dest="youngs_modulus", metavar="MPA",
+                   help="Young's modulus (MPa; default: the parameter file's)")
+    p.add_argument("--nu", type=float, dest="poisson", help="Poisson's ratio (default: the parameter file's)")
+    p.add_argument("--element", type=int, metavar="ID",
+                   help="cylinder: id of the element whose σ is measured (default: the one at the centre)")
+    p.add_argument("--flow-curve", type=Path, metavar="CSV",
+                   help="rate-independent flow curve (plastic strain, stress MPa) that replaces the surface")
+    p.add_argument("--csv", type=Path, metavar="FILE", help=f"write one row per interval: {', '.join(CSV_COLUMNS)}")
+    p.add_argument("--plot", type=Path, metavar="DIR",
+                   help="write the deformed mesh coloured by ε̄p (Figs. 13–14) and force–displacement into DIR")
+
+
+def _fe_settings(args: argparse.Namespace) -> FESettings:
+    from forgerl.fe.material import load_parameters
+    from forgerl.fe.process import FESettings
+    from forgerl.fe.solver import SolverSettings
+    from forgerl.fe.yield_table import load_flow_curve_csv
+
+    material = load_parameters()
+    solver = SolverSettings(
+        youngs_modulus_mpa=material.youngs_modulus_mpa if args.youngs_modulus is None else args.youngs_modulus,
+        poisson=material.poisson_ratio if args.poisson is None else args.poisson,
+        friction=args.friction,
+    )
+    flow_curve = None if args.flow_curve is None else load_flow_curve_csv(args.flow_curve)
+    return FESettings(mesh=args.mesh, solver=solver, chosen_element=args.element, flow_curve=flow_curve)
+
+
+def _run_simulate(args: argparse.Namespace) -> Figures:
+    from forgerl.episode import draw_surface
+    from forgerl.fe.process import FEProcess
+    from forgerl.fe.simulate import mesh_name, plot_simulation, simulate, velocity_program, write_interval_csv
+
+    geometry = geometry_by_name(args.geometry)
+    program = velocity_program(args.controller, geometry, args.velocity)
+    if args.element is not None and geometry.name != "cylinder":
+        raise InputError(f"--element {args.element} applies to the cylinder; the bone measures its element groups")
+    if args.flow_curve is not None and args.scale is not None:
+        raise InputError(f"--scale {args.scale} has no effect: --flow-curve replaces the surface")
+    settings = _fe_settings(args)
+    surface = None if args.flow_curve is not None else draw_surface(geometry, args.seed, args.scale)
+    process = FEProcess(geometry, settings)
+    simulation = simulate(process, program, surface, progress=not args.json)
+    figures: Figures = {
+        "geometry": geometry.name,
+        "controller": args.controller,
+        "seed": args.seed,
+        "global_scale": None if surface is None else surface.global_scale,
+        "flow_curve": None if args.flow_curve is None else str(args.flow_curve),
+        "mesh": mesh_name(geometry, args.mesh),
+        "friction": settings.solver.friction,
+        "youngs_modulus_mpa": settings.solver.youngs_modulus_mpa,
+        "poisson": settings.solver.poisson,
+    }
+    figures.update(simulation.figures())
+    if args.csv is not None:
+        figures["csv"] = str(write_interval_csv(simulation, args.csv))
+    if args.plot is not None:
+        figures["plots"] = plot_simulation(process, simulation, args.plot)
+    return figures
+
+
+def _configure_bench(p: argparse.ArgumentParser) -> None:
+    p.add_argument("target", choices=("fe",), help="what to time: fe (full FE episodes of the fixed profile)")
+    p.add_argument("--geometry", default="cylinder", help=f"one of: {', '.join(GEOMETRIES)} (default cylinder)")
+    p.add_argument("--repeats", type=_positive_int, default=3, help="timed episodes; the median is reported (3)")
+    p.add_argument("--mesh", metavar="NRxNZ", help="FE mesh (default: 20x32 cylinder, 96x16 bone)")
+
+
+def _run_bench(args: argparse.Namespace) -> Figures:
+    from forgerl.fe.bench import bench_fe
+
+    return bench_fe(geometry_by_name(args.geometry), args.mesh, args.repeats, args.seed)
+
+
 COMMANDS: list[Command] = [
     Command("surface", "one synthetic flow-stress surface: peak stresses at the test rates", _configure_surface,
             _run_surface),
     Command("surface-stats", "statistics of many surfaces: peak-stress quantiles and ΔP-correlation",
             _configure_surface_stats, _run_surface_stats),
     Command("profile", "the fixed acceleration profile of a geometry (SPEC §3)", _configure_profile, _run_profile),
+    Command("simulate", "one FE episode of a velocity program: figures, per-interval CSV, mesh pictures",
+            _configure_simulate, _run_simulate),
+    Command("bench", "speed benchmark: median wall time of full FE episodes on one core", _configure_bench,
+            _run_bench),
 ]

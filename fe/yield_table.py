@@ -78,15 +78,14 @@ def rate_independent_table(plastic_strain: np.ndarray, stress_mpa: np.ndarray) -
     bad = np.flatnonzero(np.diff(strain) <= 0.0)
     if bad.size:
         k = int(bad[0]) + 1
-        raise InputError(
-            f"flow-curve plastic strain must increase: row {k + 1} has {strain[k]!r} after {strain[k - 1]!r}"
-        )
+        value, before = float(strain[k]), float(strain[k - 1])
+        raise InputError(f"flow-curve plastic strain must increase: row {k + 1} has {value!r} after {before!r}")
     if strain[0] < 0.0:
-        raise InputError(f"flow-curve plastic strain must be ≥ 0, got {strain[0]!r}")
+        raise InputError(f"flow-curve plastic strain must be ≥ 0, got {float(strain[0])!r}")
     nonpositive = np.flatnonzero(stress <= 0.0)
     if nonpositive.size:
         k = int(nonpositive[0])
-        raise InputError(f"flow-curve stress must be > 0 MPa: row {k + 1} has {stress[k]!r}")
+        raise InputError(f"flow-curve stress must be > 0 MPa: row {k + 1} has {float(stress[k])!r}")
     grid = np.linspace(0.0, strain[-1], FLOW_CURVE_POINTS)
     return YieldTable(
         plastic_strain=grid,

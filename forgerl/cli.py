@@ -1,7 +1,9 @@
 """The ``forgerl`` command: one subcommand per user job.
 
 Every subcommand takes ``--seed`` and ``--json``; with ``--json`` it prints exactly one JSON object with its
-figures on stdout, otherwise a human summary. Bad input ends with a one-line message and exit code 2.
+figures on stdout, otherwise a human summary. Bad input ends with a one-line message and exit code 2. A job
+that starts but cannot finish (an FE solve that fails) still reports its figures, with ``"status": "failed"``
+and the reason, and exits with code 1.
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ class Command:
     :param name: the subcommand's name on the command line.
     :param help: one line for ``forgerl --help``.
     :param configure: adds the subcommand's own arguments to its parser.
-    :param run: does the job and returns its figures (JSON-serialisable).
+    :param run: does the job and returns its figures (JSON-serialisable); ``"status": "failed"`` among them
+        makes the command exit with code 1.
     :param summary: renders the figures for people; defaults to one ``key: value`` line per figure.
     """
 
@@ -38,7 +41,7 @@ class Command:
 
 
 # Each stage lists its subcommands in a module-level COMMANDS; the CLI only collects them.
-COMMAND_MODULES = ("forgerl.fe.commands",)
+COMMAND_MODULES = ("forgerl.fe.commands", "forgerl.dataset.commands", "forgerl.rl.commands")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -82,7 +85,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(json.dumps(figures, allow_nan=False))
     else:
         print((command.summary or _default_summary)(figures))
-    return 0
+    return 1 if figures.get("status") == "failed" else 0
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """Baseline controllers (the Controller seam), shared by the evaluation and the dataset generator.
 
 - ``ConstantStrainRate``: holds the global strain rate at 0.0013 1/s (SPEC §7's 615 s reference).
-- ``FixedProfile``: the paper's open-loop acceleration profile (cylinder logistic, bone with reset, SPEC §3).
+- ``FixedProfileController``: the paper's open-loop acceleration profile (cylinder logistic, bone with reset, SPEC §3).
 - ``PID`` on the measurable stress estimate σ̂ = F/A(d), A from volume conservation (``stress="estimate"``):
   what a press with a load cell and a stroke sensor can run.
 - ``PID`` on the element stress σ itself (``stress="element"``, name ``privileged-pid``): no press can
@@ -16,15 +16,22 @@ error e_k = (σ_goal − s_k)/σ_goal (s = σ̂ or σ), the velocity form
     ln ε̇_{k+1} = ln ε̇_k + Kp·(e_k − e_{k−1}) + Ki·e_k + Kd·(e_k − 2e_{k−1} + e_{k−2})
 
 is anchored to the strain rate the press actually ran (v_k/h_k), so the press limit on |Δv| cannot wind
-the integral up. The new velocity is ε̇_{k+1} times the mid-interval height.
+the integral up. The new velocity is ε̇_{k+1} times the mid-interval height, always > 0; clipping a
+slow-down to the press limit only makes it smaller, so the PID never stops or reverses the press.
 
-Tuning (done once, ``tune_pid``): on the homogeneous process (``forgerl.fe.homogeneous``) and the
-material model at the median scale λ = 1.115 (the surface the goal stress is defined on) plus the two
-ends of the training range (0.95, 1.28), a grid over Kp ∈ {0, 0.25, 0.5, 1}, Ki ∈ {0.1, 0.2, 0.3, 0.5,
-0.75, 1}, Kd ∈ {0, 0.25} ranks the gains by the mean episode reward over the three surfaces (the paper's
-reward, SPEC §5), ties broken by the smaller total variation of the die velocity. The same procedure is
-used for σ̂ (cylinder) and σ (cylinder), and the gains are then used for both geometries. The results are
-``PID_GAINS`` and ``PRIVILEGED_PID_GAINS``.
+Tuning (done once, ``tune_pid``): on the cylinder with the homogeneous process
+(``forgerl.fe.homogeneous``) and the material model without roughness (``base_surface``) at the median
+scale λ = 1.115 (where the goal stress is defined) and the two ends of the training range (0.95, 1.28),
+the grid ``PID_TUNING_GRID`` (Kp ∈ {0, 0.5, 1, 2, 3}, Ki ∈ {0.1, 0.3, 0.5, 1}, Kd ∈ {0, 0.25}) is ranked
+by the mean episode reward over the three surfaces (the paper's reward, SPEC §5), ties broken by the
+smaller total variation of the die velocity. Results: σ̂ PID Kp = 1, Ki = 0.3, Kd = 0 (mean reward 703,
+about 3 per plastic interval); privileged σ PID Kp = 1, Ki = 1, Kd = 0 (700). A derivative term only adds
+velocity variation. The same gains serve the bone: on the homogeneous bone the privileged PID scores 950,
+while the σ̂ PID cannot hold the bone with any gain of the grid (−2084 at best, −2289 with the tuned
+gains): once the shaft touches, F/A(d) averages the softened bases with the fresh shaft, so holding σ̂ at
+61 MPa drives the shaft, which sets σ, into the −30 zone. That is a property of the measurable estimate,
+not of the gains. No PID anticipates the shaft: both overshoot when it is reached (max σ ≈ 110 … 130 MPa on
+the homogeneous bone), which the fixed profile's reset avoids by slowing down beforehand.
 """
 
 from __future__ import annotations
@@ -33,7 +40,9 @@ import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
+from forgerl.controller import Controller
 from forgerl.errors import InputError
 from forgerl.process import (
     CONTROL_INTERVAL_S,
@@ -42,6 +51,9 @@ from forgerl.process import (
     Geometry,
     Measurement,
 )
+
+if TYPE_CHECKING:
+    from forgerl.fe.profiles import FixedProfile
 
 
 def _mid_interval_height_mm(geometry: Geometry, m: Measurement) -> float:
@@ -69,8 +81,9 @@ class ConstantStrainRate:
         return self.rate_per_s * _mid_interval_height_mm(self._geometry, m) - m.die_velocity_mm_s
 
 
-class FixedProfile:
-    """The paper's fixed acceleration profile (``forgerl.fe.profiles.fixed_profile``), open loop in time.
+class FixedProfileController:
+    """The paper's fixed acceleration profile (``forgerl.fe.profiles.fixed_profile``: the logistic on the
+    cylinder, the logistic with a reset on the bone), open loop in time.
 
     Each interval takes the profile's velocity at the interval's midpoint, so the displacement of an
     interval matches the profile's to second order.
@@ -79,8 +92,8 @@ class FixedProfile:
     privileged = False
 
     def __init__(self) -> None:
-        self.name = "fixed-profile"
-        self._profile: object | None = None
+        self.name = "fixed"
+        self._profile: FixedProfile | None = None
 
     def reset(self, geometry: Geometry) -> None:
         from forgerl.fe.profiles import fixed_profile
@@ -90,8 +103,7 @@ class FixedProfile:
     def act(self, history: Sequence[Measurement]) -> float:
         assert self._profile is not None, "reset() first"
         m = history[-1]
-        target = self._profile.die_velocity_at_time(m.time_s + 0.5 * CONTROL_INTERVAL_S)  # type: ignore[attr-defined]
-        return float(target) - m.die_velocity_mm_s
+        return float(self._profile.die_velocity_at_time(m.time_s + 0.5 * CONTROL_INTERVAL_S)) - m.die_velocity_mm_s
 
 
 @dataclass(frozen=True)
@@ -112,10 +124,10 @@ class PIDGains:
             raise InputError(f"PID gains must be ≥ 0, got {self}")
 
 
-PID_GAINS = PIDGains(kp=0.5, ki=0.5, kd=0.0)
+PID_GAINS = PIDGains(kp=1.0, ki=0.3, kd=0.0)
 """Gains of the press PID on σ̂ = F/A(d), from ``tune_pid`` (module docstring)."""
 
-PRIVILEGED_PID_GAINS = PIDGains(kp=0.5, ki=0.5, kd=0.0)
+PRIVILEGED_PID_GAINS = PIDGains(kp=1.0, ki=1.0, kd=0.0)
 """Gains of the privileged PID on σ, from ``tune_pid`` (module docstring)."""
 
 
@@ -166,20 +178,20 @@ class PID:
         e1, e2 = self._errors
         step = self.gains.kp * (error - e1) + self.gains.ki * error + self.gains.kd * (error - 2 * e1 + e2)
         self._errors = [error, e1]
-        rate = max(m.die_velocity_mm_s, 1e-9) / (g.half_height_mm - m.displacement_mm)
+        rate = m.die_velocity_mm_s / (g.half_height_mm - m.displacement_mm)
         return rate * math.exp(step) * _mid_interval_height_mm(g, m) - m.die_velocity_mm_s
 
 
-CONTROLLERS: dict[str, Callable[[], object]] = {
+CONTROLLERS: dict[str, Callable[[], Controller]] = {
     "constant-rate": ConstantStrainRate,
-    "fixed-profile": FixedProfile,
+    "fixed": FixedProfileController,
     "pid": lambda: PID(PID_GAINS, "estimate"),
     "privileged-pid": lambda: PID(PRIVILEGED_PID_GAINS, "element"),
 }
 """Baseline controllers by name; ``privileged-pid`` is the best-case reference (reads σ)."""
 
 
-def controller_by_name(name: str):  # -> Controller
+def controller_by_name(name: str) -> Controller:
     """A fresh baseline controller; raises InputError naming the allowed ones."""
     try:
         factory = CONTROLLERS[name]
@@ -188,35 +200,34 @@ def controller_by_name(name: str):  # -> Controller
     return factory()
 
 
-PID_TUNING_GRID = {
-    "kp": (0.0, 0.25, 0.5, 1.0),
-    "ki": (0.1, 0.2, 0.3, 0.5, 0.75, 1.0),
-    "kd": (0.0, 0.25),
-}
+PID_TUNING_GRID = {"kp": (0.0, 0.5, 1.0, 2.0, 3.0), "ki": (0.1, 0.3, 0.5, 1.0), "kd": (0.0, 0.25)}
+"""Gains ``tune_pid`` tries by default (every combination)."""
+
 PID_TUNING_SCALES = (0.95, 1.115, 1.28)
+"""λ_global of the tuning surfaces: the ends of the training range and the median, where 61 MPa is defined."""
 
 
-def tune_pid(geometry: Geometry, stress: str) -> list[tuple[PIDGains, float, float]]:
+def tune_pid(
+    geometry: Geometry, stress: str, grid: dict[str, Sequence[float]] = PID_TUNING_GRID
+) -> list[tuple[PIDGains, float, float]]:
     """The tuning procedure of the module docstring on the homogeneous process.
 
+    :param geometry: the geometry to tune on (the stored gains come from the cylinder).
+    :param stress: ``"estimate"`` (σ̂) or ``"element"`` (σ, privileged).
+    :param grid: the gains to try, every combination of ``kp``, ``ki`` and ``kd``.
     :returns: (gains, mean episode reward, mean total variation of v in mm/s), best first.
     """
     from forgerl.episode import SURFACE_STRAIN_MAX, make_process, run_episode
     from forgerl.fe.surface import base_surface
-    from forgerl.rl.metrics import episode_metrics
 
     process = make_process(geometry, "homogeneous")
     surfaces = [base_surface(SURFACE_STRAIN_MAX[geometry.name], scale) for scale in PID_TUNING_SCALES]
     ranked = []
-    for kp, ki, kd in itertools.product(*PID_TUNING_GRID.values()):
+    for kp, ki, kd in itertools.product(grid["kp"], grid["ki"], grid["kd"]):
         gains = PIDGains(kp, ki, kd)
-        rows = [episode_metrics(run_episode(process, PID(gains, stress), s)) for s in surfaces]
-        ranked.append(
-            (
-                gains,
-                sum(r["episode_reward"] for r in rows) / len(rows),
-                sum(r["velocity_total_variation_mm_s"] for r in rows) / len(rows),
-            )
-        )
+        runs = [run_episode(process, PID(gains, stress), s) for s in surfaces]
+        reward = sum(sum(t.rewards) for t in runs) / len(runs)
+        variation = sum(sum(abs(dv) for dv in t.velocity_changes) for t in runs) / len(runs)
+        ranked.append((gains, reward, variation))
     ranked.sort(key=lambda row: (-row[1], row[2]))
     return ranked

@@ -1,13 +1,14 @@
 """One episode of a Controller on a Process: the loop shared by the env, the evaluation and the dataset.
 
 Everything an episode needs beyond the two seams lives here once: which Process a backend name means,
-which surface a seed means, how an action becomes the next die velocity (the press limit), what happens
-when the velocity turns negative or the FE solve fails, and the record of what happened (``Trajectory``).
+which surface a seed means, how an action becomes the next die velocity (the press limit), what one
+control interval does (``transition``: reward, termination, a failed FE solve), and the record of what
+happened (``Trajectory``).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -42,23 +43,27 @@ FE_FAILURE_REWARD = NEGATIVE_VELOCITY_REWARD
 velocity paths (distorted elements, no Newton convergence), so they are penalised like leaving the
 feasible set: −1000, as for a negative die velocity."""
 
-TRAINING_SCALE_RANGE = (0.95, 1.28)
-"""λ_global range of training surfaces (SPEC §2)."""
-
-TEST_SCALES = (0.95, 1.0325, 1.115, 1.1975, 1.28)
-"""λ_global of the paper's 5 test surfaces (SPEC §2, Figs. 18–20 and 24–26)."""
+STATUSES = ("done", "negative_velocity", "fe_failed", "truncated")
+"""How an episode ended: stroke reached, die velocity below 0, FE solve failed, step limit reached."""
 
 
-def make_process(geometry: Geometry, backend: str) -> Process:
-    """The Process of a back-end name (``BACKENDS``); the FE is imported only when asked for."""
+def make_process(geometry: Geometry, backend: str, mesh: str | None = None) -> Process:
+    """The Process of a back-end name (``BACKENDS``); the FE is imported only when asked for.
+
+    :param geometry: the press set-up.
+    :param backend: ``"fe"`` or ``"homogeneous"``.
+    :param mesh: FE mesh ``"NRxNZ"`` (None: the geometry's default); the homogeneous process has none.
+    """
     if backend == "homogeneous":
+        if mesh is not None:
+            raise InputError(f"--mesh {mesh} applies to the fe backend only, not to homogeneous")
         from forgerl.fe.homogeneous import HomogeneousProcess
 
         return HomogeneousProcess(geometry)
     if backend == "fe":
-        from forgerl.fe.process import FEProcess
+        from forgerl.fe.process import FEProcess, FESettings
 
-        return FEProcess(geometry, None)
+        return FEProcess(geometry, FESettings(mesh=mesh))
     raise InputError(f"unknown backend {backend!r}; allowed: {', '.join(BACKENDS)}")
 
 
@@ -69,43 +74,66 @@ def draw_surface(geometry: Geometry, seed: int, scale: float | None = None) -> F
     return synthetic_surface(seed, scale=scale, strain_max=SURFACE_STRAIN_MAX[geometry.name])
 
 
-def solver_failure_types() -> tuple[type[BaseException], ...]:
-    """Exception classes that mean "the FE solve failed" (``forgerl.fe.solver.FESolverError``).
-
-    Imported lazily so that the analytic back-end works without the FE; empty when the FE is absent.
-    """
-    try:
-        from forgerl.fe.solver import FESolverError
-    except ImportError:
-        return ()
-    return (FESolverError,)
-
-
-def next_velocity(geometry: Geometry, die_velocity_mm_s: float, velocity_change_mm_s: float) -> float:
-    """Die velocity (mm/s) of the next interval: the change is clipped to the press limit
+def limited_change(geometry: Geometry, velocity_change_mm_s: float) -> float:
+    """The die-velocity change (mm/s) the press makes of a requested one: clipped to the press limit
     ``geometry.max_velocity_change_mm_s``, the same limit for every controller and for the env's actions."""
     limit = geometry.max_velocity_change_mm_s
-    return die_velocity_mm_s + float(np.clip(velocity_change_mm_s, -limit, limit))
+    return float(np.clip(velocity_change_mm_s, -limit, limit))
 
 
-def advance(process: Process, previous: Measurement, die_velocity_mm_s: float) -> Measurement:
-    """Run one interval at this velocity. A negative velocity cannot be run: the press stops, the
-    measurement repeats the previous state with the negative velocity, and ``terminated`` ends the episode."""
-    if die_velocity_mm_s < 0.0:
-        return Measurement(
-            time_s=previous.time_s + CONTROL_INTERVAL_S,
-            force_n=previous.force_n,
-            die_velocity_mm_s=die_velocity_mm_s,
-            displacement_mm=previous.displacement_mm,
-            element_stress_mpa=previous.element_stress_mpa,
-            done=False,
-            info=previous.info,
-        )
-    return process.step(die_velocity_mm_s)
+def _idle(previous: Measurement, die_velocity_mm_s: float) -> Measurement:
+    """An interval the press cannot run (v ≤ 0): the workpiece keeps its state, time goes on.
+
+    v < 0 ends the episode (``terminated``). v = 0 exactly (an exact float cancellation) is no FE step
+    either; the previous σ and F are repeated, since neither the FE nor the analytic model defines a
+    standstill.
+    """
+    return replace(
+        previous, time_s=previous.time_s + CONTROL_INTERVAL_S, die_velocity_mm_s=die_velocity_mm_s, done=False
+    )
 
 
-STATUSES = ("done", "negative_velocity", "fe_failed", "truncated")
-"""How an episode ended: stroke reached, die velocity below 0, FE solve failed, step limit reached."""
+@dataclass(frozen=True)
+class Transition:
+    """The outcome of one control interval.
+
+    :param measurement: the measurement at the end of the interval; None when the FE solve failed.
+    :param velocity_change_mm_s: Δv applied (mm/s, after the press limit).
+    :param reward: the interval's reward (SPEC §5), ``FE_FAILURE_REWARD`` for a failed solve.
+    :param status: None while the episode goes on, else ``done``, ``negative_velocity`` or ``fe_failed``.
+    :param reason: the solver's message when it failed, empty otherwise.
+    """
+
+    measurement: Measurement | None
+    velocity_change_mm_s: float
+    reward: float
+    status: str | None
+    reason: str = ""
+
+
+def transition(process: Process, current: Measurement, velocity_change_mm_s: float) -> Transition:
+    """Run one control interval from ``current`` with this requested Δv (mm/s).
+
+    A failed FE solve (``forgerl.fe.solver.FESolverError``) is part of the contract: it ends the episode
+    with ``FE_FAILURE_REWARD``; any other error propagates.
+    """
+    change = limited_change(process.geometry, velocity_change_mm_s)
+    velocity = current.die_velocity_mm_s + change
+    try:
+        measurement = process.step(velocity) if velocity > 0.0 else _idle(current, velocity)
+    except Exception as error:
+        # Imported only here: the analytic back-end runs without loading the FE solver (and Numba).
+        from forgerl.fe.solver import FESolverError
+
+        if not isinstance(error, FESolverError):
+            raise
+        return Transition(None, change, FE_FAILURE_REWARD, "fe_failed", f"{type(error).__name__}: {error}")
+    status = None
+    if terminated(measurement):
+        status = "done" if measurement.done else "negative_velocity"
+    return Transition(
+        measurement, change, reward(measurement.element_stress_mpa, measurement.die_velocity_mm_s), status
+    )
 
 
 @dataclass
@@ -117,9 +145,10 @@ class Trajectory:
     :param privileged: the controller read the element stress (best-case reference, not a press controller).
     :param surface_seed: the seed of the episode's surface (−1 for the unroughened material model).
     :param global_scale: λ_global of the surface.
-    :param measurements: the reset measurement, then one per interval.
-    :param velocity_changes: Δv applied in each interval (mm/s, after the press limit).
-    :param rewards: reward of each interval (SPEC §5).
+    :param measurements: the reset measurement, then one per interval run.
+    :param velocity_changes: Δv applied in each interval (mm/s, after the press limit); one more than the
+        intervals run when the last one failed.
+    :param rewards: reward of each interval (SPEC §5), including that of a failed one.
     :param status: one of ``STATUSES``.
     :param reason: why the episode failed (the solver's message), empty otherwise.
     """
@@ -167,7 +196,6 @@ def run_episode(
     """
     geometry = process.geometry
     limit = MAX_EPISODE_STEPS[geometry.name] if max_steps is None else max_steps
-    failures = solver_failure_types()
     trajectory = Trajectory(
         geometry=geometry,
         controller=controller.name,
@@ -178,19 +206,12 @@ def run_episode(
     controller.reset(geometry)
     trajectory.measurements.append(process.reset(surface))
     while len(trajectory.rewards) < limit:
-        current = trajectory.measurements[-1]
-        velocity = next_velocity(geometry, current.die_velocity_mm_s, controller.act(trajectory.measurements))
-        try:
-            measurement = advance(process, current, velocity)
-        except failures as error:
-            trajectory.status, trajectory.reason = "fe_failed", f"{type(error).__name__}: {error}"
-            trajectory.velocity_changes.append(velocity - current.die_velocity_mm_s)
-            trajectory.rewards.append(FE_FAILURE_REWARD)
-            return trajectory
-        trajectory.measurements.append(measurement)
-        trajectory.velocity_changes.append(velocity - current.die_velocity_mm_s)
-        trajectory.rewards.append(reward(measurement.element_stress_mpa, measurement.die_velocity_mm_s))
-        if terminated(measurement):
-            trajectory.status = "done" if measurement.done else "negative_velocity"
-            return trajectory
+        step = transition(process, trajectory.measurements[-1], controller.act(trajectory.measurements))
+        trajectory.velocity_changes.append(step.velocity_change_mm_s)
+        trajectory.rewards.append(step.reward)
+        if step.measurement is not None:
+            trajectory.measurements.append(step.measurement)
+        if step.status is not None:
+            trajectory.status, trajectory.reason = step.status, step.reason
+            break
     return trajectory

@@ -1,0 +1,272 @@
+"""Dataset generation: rollouts of the exploration families (``samplers``) on a Process, stored in shards.
+
+Resuming is by construction: a rollout is a pure function of (config, rollout id), shards are fixed
+ranges of ids, and a shard exists only once the manifest lists it with its checksums. Rerunning the same
+command skips the intact shards, recomputes missing or damaged ones and writes nothing twice. A rollout
+that fails (the FE solve diverges, or anything else goes wrong in it) is stored with its status and
+reason and the run goes on.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+import traceback
+from collections import Counter
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from forgerl.dataset import storage
+from forgerl.dataset.engine import check_engine, check_workers, run_tasks
+from forgerl.dataset.samplers import DATASET_SCALE_RANGE, FAMILY_WEIGHTS, build_controller, plan_rollout
+from forgerl.episode import Trajectory, draw_surface, make_process, run_episode
+from forgerl.errors import InputError
+from forgerl.process import Process, geometry_by_name
+
+GROUPS = ("base", "shaft")
+"""Bone element groups stored as their own columns (``sigma_base``, ``sigma_shaft``)."""
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """What decides the content of a dataset (workers and engine do not: any of them gives the same rows).
+
+    :param geometry: ``cylinder`` or ``bone``.
+    :param episodes: number of rollouts N (> 0).
+    :param seed: dataset seed; rollout i's plan depends on (seed, i) only.
+    :param backend: ``fe`` or ``homogeneous``.
+    :param mesh: FE mesh ``NRxNZ`` (None: the geometry's default).
+    :param shard_size: rollouts per shard (the unit of resumption).
+    :param scale_range: λ_global range of the surfaces.
+    :param family_weights: share of each profile family.
+    """
+
+    geometry: str
+    episodes: int
+    seed: int = 0
+    backend: str = "fe"
+    mesh: str | None = None
+    shard_size: int = 10
+    scale_range: tuple[float, float] = DATASET_SCALE_RANGE
+    family_weights: dict[str, float] = field(default_factory=lambda: dict(FAMILY_WEIGHTS))
+
+    def __post_init__(self) -> None:
+        if self.episodes <= 0:
+            raise InputError(f"--episodes must be > 0, got {self.episodes}")
+        if self.shard_size <= 0:
+            raise InputError(f"--shard-size must be > 0, got {self.shard_size}")
+        unknown = set(self.family_weights) - set(FAMILY_WEIGHTS)
+        if unknown or min(self.family_weights.values()) < 0 or sum(self.family_weights.values()) <= 0:
+            raise InputError(f"family weights must be ≥ 0, not all 0, over {', '.join(FAMILY_WEIGHTS)}")
+
+    def to_json(self) -> dict[str, Any]:
+        """The config as stored in the manifest (lists, not tuples, so it compares equal after a reload)."""
+        return json.loads(json.dumps(asdict(self)))
+
+    @property
+    def shards(self) -> int:
+        return math.ceil(self.episodes / self.shard_size)
+
+    def shard_ids(self, shard: int) -> range:
+        return range(shard * self.shard_size, min((shard + 1) * self.shard_size, self.episodes))
+
+
+@dataclass(frozen=True)
+class RolloutTask:
+    """One rollout to run (picklable for process pools and Ray)."""
+
+    config: DatasetConfig
+    rollout_id: int
+
+
+def _process(config: DatasetConfig) -> Process:
+    """A new Process per rollout, so that a rollout does not depend on the ones run before it in the same
+    worker (the FE solver keeps a factorisation across resets, which moves results by ~1e-10); building
+    one takes ~10 ms, nothing next to a rollout."""
+    return make_process(geometry_by_name(config.geometry), config.backend, config.mesh)
+
+
+def interval_rows(rollout_id: int, trajectory: Trajectory) -> dict[str, list[Any]]:
+    """Per-interval rows of one trajectory (``storage.INTERVAL_COLUMNS``)."""
+    a = trajectory.arrays()
+    infos = [m.info for m in trajectory.measurements[1:]]
+    n = a["t"].size
+    rows: dict[str, list[Any]] = {
+        "rollout_id": [rollout_id] * n,
+        "step": list(range(n)),
+        **{k: a[k].tolist() for k in ("t", "dt", "d", "v", "dv", "F", "sigma", "reward")},
+    }
+    for group in GROUPS:
+        rows[f"sigma_{group}"] = [float(i.get("group_stress_mpa", {}).get(group, math.nan)) for i in infos]
+    for column, key in storage.PROCESS_INFO_COLUMNS.items():
+        missing = math.nan if storage.INTERVAL_COLUMNS[column] == storage.FLOAT else 0
+        rows[column] = [i.get(key, missing) for i in infos]
+    return rows
+
+
+def run_rollout(task: RolloutTask) -> dict[str, Any]:
+    """Run one rollout; any failure is recorded in its row (status and reason), never raised."""
+    config = task.config
+    plan = plan_rollout(config.seed, task.rollout_id, config.family_weights, config.scale_range)
+    start = time.perf_counter()
+    intervals: dict[str, list[Any]] = {name: [] for name in storage.INTERVAL_COLUMNS}
+    surface_params: dict[str, float] = {}
+    status, reason, reward_sum, processing_time = "error", "", math.nan, math.nan
+    try:
+        geometry = geometry_by_name(config.geometry)
+        surface = draw_surface(geometry, plan.surface_seed, plan.global_scale)
+        surface_params = {k: float(v) for k, v in surface.parameters.items()}
+        process = _process(config)
+        trajectory = run_episode(process, build_controller(plan), surface)
+        intervals = interval_rows(task.rollout_id, trajectory)
+        status, reason = trajectory.status, trajectory.reason
+        reward_sum = float(sum(trajectory.rewards))
+        if status == "done":
+            processing_time = trajectory.measurements[-1].time_s
+    except Exception as error:  # noqa: BLE001 - one broken rollout must not stop a long run
+        reason = "".join(traceback.format_exception_only(error)).strip()
+    rollout = {
+        "rollout_id": task.rollout_id,
+        "surface_seed": plan.surface_seed,
+        "global_scale": plan.global_scale,
+        "surface_params": json.dumps(surface_params, sort_keys=True),
+        "family": plan.family,
+        "family_params": json.dumps(plan.params, sort_keys=True),
+        "status": status,
+        "reason": reason,
+        "intervals": len(intervals["t"]),
+        "processing_time_s": processing_time,
+        "episode_reward": reward_sum,
+        "wall_time_s": time.perf_counter() - start,
+    }
+    return {"intervals": intervals, "rollout": rollout}
+
+
+def _prepare_folder(out: Path, config: DatasetConfig, force: bool) -> dict[str, Any]:
+    """The manifest to continue from: the folder's own when its config matches, a fresh one otherwise.
+
+    Refuses (nothing touched) a folder that holds a dataset of another config or other files, unless
+    ``force``; ``force`` then deletes this code's own files only (shards, manifest), never anything else.
+    """
+    fresh = {"schema_version": storage.SCHEMA_VERSION, "config": config.to_json(), "shards": {}}
+    if not out.exists():
+        out.mkdir(parents=True)
+        return fresh
+    if not out.is_dir():
+        raise InputError(f"--out {out} is not a folder")
+    try:
+        manifest = storage.read_manifest(out)
+    except InputError:
+        if not force:
+            raise
+        manifest = None
+    if manifest is not None and manifest["config"] == fresh["config"]:
+        return manifest
+    if not force:
+        if manifest is not None:
+            differs = sorted(k for k in fresh["config"] if manifest["config"].get(k) != fresh["config"][k])
+            raise InputError(
+                f"{out} holds a dataset made with another config (differs in: {', '.join(differs)}); "
+                "use another --out, the same settings, or --force to replace it"
+            )
+        if any(not storage.is_temporary(p.name) for p in out.iterdir()):
+            raise InputError(f"--out {out} is not empty and holds no dataset manifest; use --force to write into it")
+    for path in storage.own_files(out):
+        path.unlink()
+    return fresh
+
+
+def generate(
+    config: DatasetConfig,
+    out: Path,
+    *,
+    workers: int = 1,
+    engine: str = "local",
+    force: bool = False,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Generate (or resume) the dataset of ``config`` in ``out``; returns the run's figures.
+
+    :param config: what the dataset holds.
+    :param out: the dataset folder (created, resumed, or with ``force`` replaced).
+    :param workers: parallel rollouts (1 … CPU count).
+    :param engine: ``local`` (process pool) or ``ray``.
+    :param force: replace a dataset of another config.
+    :param progress: show a progress bar on stderr.
+    """
+    check_workers(workers)
+    check_engine(engine)
+    # Building the process checks geometry, backend and mesh before any file is touched.
+    _process(config)
+    manifest = _prepare_folder(out, config, force)
+    storage.remove_temporary_files(out)
+    damaged = []
+    for key, entry in list(manifest["shards"].items()):
+        problem = storage.shard_problem(out, entry)
+        if problem is not None:
+            damaged.append(problem)
+            del manifest["shards"][key]
+    kept = len(manifest["shards"])
+    todo = [s for s in range(config.shards) if str(s) not in manifest["shards"]]
+    tasks = [RolloutTask(config, i) for s in todo for i in config.shard_ids(s)]
+    pending: dict[int, dict[int, dict[str, Any]]] = {s: {} for s in todo}
+
+    def on_result(index: int, result: dict[str, Any]) -> None:
+        rollout_id = tasks[index].rollout_id
+        shard = rollout_id // config.shard_size
+        pending[shard][rollout_id] = result
+        if len(pending[shard]) == len(config.shard_ids(shard)):
+            manifest["shards"][str(shard)] = _write_shard(out, shard, pending.pop(shard))
+            storage.write_manifest(out, manifest)
+
+    storage.write_manifest(out, manifest)
+    start = time.perf_counter()
+    run_tasks(
+        run_rollout, tasks, on_result, workers=workers, engine=engine, description=config.geometry, progress=progress
+    )
+    wall = time.perf_counter() - start
+    statuses: Counter[str] = Counter()
+    for entry in manifest["shards"].values():
+        statuses.update(entry["statuses"])
+    return {
+        "out": str(out),
+        "geometry": config.geometry,
+        "backend": config.backend,
+        "mesh": config.mesh,
+        "engine": engine,
+        "workers": workers,
+        "episodes": config.episodes,
+        "shards": config.shards,
+        "shards_resumed": kept,
+        "damaged_shards_recomputed": damaged,
+        "rollouts_run": len(tasks),
+        "statuses": dict(sorted(statuses.items())),
+        "intervals": int(sum(e["files"]["intervals"]["rows"] for e in manifest["shards"].values())),
+        "wall_time_s": wall,
+        "rollouts_per_hour": 3600.0 * len(tasks) / wall if tasks and wall > 0 else None,
+    }
+
+
+def _write_shard(out: Path, shard: int, results: dict[int, dict[str, Any]]) -> dict[str, Any]:
+    """Write one finished shard's two tables; returns its manifest entry."""
+    ids = sorted(results)
+    intervals: dict[str, list[Any]] = {name: [] for name in storage.INTERVAL_COLUMNS}
+    rollouts: dict[str, list[Any]] = {name: [] for name in storage.ROLLOUT_COLUMNS}
+    for rollout_id in ids:
+        for name, values in results[rollout_id]["intervals"].items():
+            intervals[name].extend(values)
+        for name, value in results[rollout_id]["rollout"].items():
+            rollouts[name].append(value)
+    tables = {"intervals": (intervals, storage.INTERVAL_SCHEMA), "rollouts": (rollouts, storage.ROLLOUT_SCHEMA)}
+    files = {
+        kind: storage.write_table(out / storage.shard_name(shard, kind), rows, schema)
+        for kind, (rows, schema) in tables.items()
+    }
+    return {
+        "rollout_ids": [ids[0], ids[-1]],
+        "surface_seeds": rollouts["surface_seed"],
+        "files": files,
+        "statuses": dict(Counter(rollouts["status"])),
+    }

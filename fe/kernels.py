@@ -1,0 +1,508 @@
+"""Numba leaf kernels: yield-table lookup, the Hencky return map at a Gauss point, F-bar quad4 forces.
+
+Formulation (why): multiplicative hyperelasto-plasticity with logarithmic (Hencky) elastic strain and the
+exponential-map return in principal log-strain space (Simo 1992; de Souza Neto, Perić & Owen, *Computational
+Methods for Plasticity*, box 14.3). The return map is the small-strain radial return acting on Hencky strains,
+so plastic flow is exactly isochoric at any strain and rotations are handled exactly — what a 0.8/1.6 true
+strain compression needs. Volumetric locking of the bilinear quad is removed with F-bar (de Souza Neto et al.
+1996): the volumetric part of F at each Gauss point is replaced by the one at the element centre.
+
+Tensors of the 2D models are stored flat: deformation gradient (F_xx, F_xz, F_zx, F_zz, F_yy) with y the
+out-of-plane (hoop) direction; symmetric tensors (A_xx, A_xz, A_zz, A_yy). Stresses in MPa, lengths in mm,
+forces in N (axisymmetric: the full 2π ring; plane strain: per mm of depth).
+
+The element tangent is the exact derivative of the element's algorithmic internal force: the consistent
+tangent of the return map (rate term included) in principal log-strain space, pushed through the isotropic
+tensor function of b_e, the F-bar scaling and the spatial gradients by the chain rule (``_element_state``);
+tests check it against finite differences of the force.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+LN10 = math.log(10.0)
+GAUSS = 1.0 / math.sqrt(3.0)
+QUAD_POINTS = np.array([[-GAUSS, -GAUSS], [GAUSS, -GAUSS], [GAUSS, GAUSS], [-GAUSS, GAUSS], [0.0, 0.0]])
+"""The 2×2 Gauss points (weight 1 each) and, last, the element centre used by F-bar."""
+NODE_XI = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+RETURN_MAP_RTOL = 1e-13
+"""Relative tolerance on the yield function of the local return-map solve (tight: the FD tangent needs it)."""
+
+
+@njit(cache=True)
+def yield_stress(
+    plastic_strain: float, log10_rate: float, e0: float, de: float, r0: float, dr: float, table: np.ndarray
+) -> tuple[float, float, float]:
+    """Bilinear σ_y (MPa) and its derivatives ∂σ/∂ε̄p, ∂σ/∂log10(ε̄̇p); edge values held outside the grids."""
+    n_e, n_r = table.shape
+    u = (plastic_strain - e0) / de
+    inside_e = 1.0
+    if u <= 0.0:
+        u, inside_e = 0.0, 0.0
+    elif u >= n_e - 1:
+        u, inside_e = float(n_e - 1), 0.0
+    w = (log10_rate - r0) / dr
+    inside_r = 1.0
+    if w <= 0.0:
+        w, inside_r = 0.0, 0.0
+    elif w >= n_r - 1:
+        w, inside_r = float(n_r - 1), 0.0
+    i = min(int(u), max(n_e - 2, 0))
+    j = min(int(w), max(n_r - 2, 0))
+    i1 = min(i + 1, n_e - 1)
+    j1 = min(j + 1, n_r - 1)
+    fu = u - i
+    fw = w - j
+    s00, s10, s01, s11 = table[i, j], table[i1, j], table[i, j1], table[i1, j1]
+    low = (1.0 - fu) * s00 + fu * s10
+    high = (1.0 - fu) * s01 + fu * s11
+    sigma = (1.0 - fw) * low + fw * high
+    d_strain = inside_e * ((1.0 - fw) * (s10 - s00) + fw * (s11 - s01)) / de
+    d_lograte = inside_r * (high - low) / dr
+    return sigma, d_strain, d_lograte
+
+
+@njit(cache=True)
+def _plastic_multiplier(
+    q_trial: float, ep_n: float, dt: float, shear: float, e0: float, de: float, r0: float, dr: float, table: np.ndarray
+) -> float:
+    """Δγ solving q_trial − 3GΔγ − σ_y(ε̄p_n + Δγ, log10(Δγ/dt)) = 0 by bracketed Newton (Φ(0) > 0 assumed)."""
+    lo, hi = 0.0, q_trial / (3.0 * shear)
+    sig0, _, _ = yield_stress(ep_n, r0, e0, de, r0, dr, table)
+    x = max(q_trial - sig0, 0.0) / (3.0 * shear)
+    for _ in range(100):
+        rate = x / dt
+        log_rate = math.log10(rate) if rate > 0.0 else r0 - 1.0
+        sig, h_e, h_r = yield_stress(ep_n + x, log_rate, e0, de, r0, dr, table)
+        phi = q_trial - 3.0 * shear * x - sig
+        if abs(phi) <= RETURN_MAP_RTOL * q_trial:
+            return x
+        if phi > 0.0:
+            lo = x
+        else:
+            hi = x
+        slope = -3.0 * shear - h_e - (h_r / (LN10 * x) if x > 0.0 else 0.0)
+        step = x - phi / slope
+        x = step if lo < step < hi else 0.5 * (lo + hi)
+        if hi - lo <= 1e-17 * (1.0 + hi):
+            return x
+    return x
+
+
+@njit(cache=True)
+def _principal_tangent(
+    dev: np.ndarray, dgamma: float, q_trial: float, ep_n: float, dt: float, bulk: float, shear: float,
+    e0: float, de: float, r0: float, dr: float, table: np.ndarray, out: np.ndarray,
+) -> None:
+    """∂τ_i/∂ε_j (3, 3) of the principal Kirchhoff stresses w.r.t. the principal trial log strains (MPa).
+
+    The small-strain consistent tangent of the radial return (de Souza Neto et al., eq. 7.120) with the
+    rate-dependent hardening H = ∂σ_y/∂ε̄p + ∂σ_y/∂log10(ε̄̇p) / (ln10 Δγ), since ε̄̇p = Δγ/dt.
+    :param dev: trial deviatoric principal log strains (3,).
+    """
+    factor = 1.0
+    plastic = 0.0
+    norm = math.sqrt(dev[0] * dev[0] + dev[1] * dev[1] + dev[2] * dev[2])
+    if dgamma > 0.0 and norm > 0.0:
+        _, h_e, h_r = yield_stress(ep_n + dgamma, math.log10(dgamma / dt), e0, de, r0, dr, table)
+        hardening = h_e + h_r / (LN10 * dgamma)
+        factor = 1.0 - 3.0 * shear * dgamma / q_trial
+        plastic = 6.0 * shear * shear * (1.0 / (3.0 * shear + hardening) - dgamma / q_trial) / (norm * norm)
+    for i in range(3):
+        for j in range(3):
+            delta = 1.0 if i == j else 0.0
+            out[i, j] = bulk + 2.0 * shear * factor * (delta - 1.0 / 3.0) - plastic * dev[i] * dev[j]
+
+
+@njit(cache=True)
+def hencky_return_map(
+    f: np.ndarray,
+    f_n: np.ndarray,
+    be_n: np.ndarray,
+    ep_n: float,
+    dt: float,
+    bulk: float,
+    shear: float,
+    e0: float,
+    de: float,
+    r0: float,
+    dr: float,
+    table: np.ndarray,
+    tau: np.ndarray,
+    be: np.ndarray,
+    with_tangent: bool,
+    dtau: np.ndarray,
+    work: np.ndarray,
+) -> float:
+    """Exponential-map J2 return at one Gauss point; writes Kirchhoff τ and elastic b_e, returns Δγ (= Δε̄p).
+
+    :param f: deformation gradient at t_{n+1} (flat, see module docstring); f_n the one at t_n.
+    :param be_n: elastic left Cauchy–Green tensor at t_n (flat symmetric).
+    :param dt: increment length (s), for the plastic strain rate Δγ/dt.
+    :param bulk: bulk modulus K (MPa); shear: shear modulus G (MPa).
+    :param with_tangent: also write dtau (4, 5) = ∂τ/∂F, the algorithmic (consistent) material tangent.
+    :param work: (15, 5) scratch space.
+    """
+    # Incremental gradient ΔF = F F_n^{-1} (in-plane block and out-of-plane scalar).
+    det_n = f_n[0] * f_n[3] - f_n[1] * f_n[2]
+    i00, i01, i10, i11 = f_n[3] / det_n, -f_n[1] / det_n, -f_n[2] / det_n, f_n[0] / det_n
+    d00 = f[0] * i00 + f[1] * i10
+    d01 = f[0] * i01 + f[1] * i11
+    d10 = f[2] * i00 + f[3] * i10
+    d11 = f[2] * i01 + f[3] * i11
+    d33 = f[4] / f_n[4]
+    # Trial elastic b_e = ΔF b_e,n ΔF^T.
+    a00, a01, a11 = be_n[0], be_n[1], be_n[2]
+    t00 = d00 * a00 + d01 * a01
+    t01 = d00 * a01 + d01 * a11
+    t10 = d10 * a00 + d11 * a01
+    t11 = d10 * a01 + d11 * a11
+    bxx = t00 * d00 + t01 * d01
+    bxz = t00 * d10 + t01 * d11
+    bzz = t10 * d10 + t11 * d11
+    byy = d33 * d33 * be_n[3]
+    # Principal values and directions of the in-plane block (closed form; exact for equal eigenvalues too).
+    mean = 0.5 * (bxx + bzz)
+    radius = math.sqrt(0.25 * (bxx - bzz) ** 2 + bxz * bxz)
+    angle = 0.5 * math.atan2(2.0 * bxz, bxx - bzz)
+    c, s = math.cos(angle), math.sin(angle)
+    b1, b2 = mean + radius, mean - radius
+    eps1 = 0.5 * math.log(b1)
+    eps2 = 0.5 * math.log(b2)
+    eps3 = 0.5 * math.log(byy)
+    vol = eps1 + eps2 + eps3
+    dev = work[4, :3]
+    dev[0], dev[1], dev[2] = eps1 - vol / 3.0, eps2 - vol / 3.0, eps3 - vol / 3.0
+    q_trial = 2.0 * shear * math.sqrt(1.5 * (dev[0] * dev[0] + dev[1] * dev[1] + dev[2] * dev[2]))
+    sig0, _, _ = yield_stress(ep_n, r0, e0, de, r0, dr, table)
+    dgamma = 0.0
+    scale = 1.0
+    if q_trial > sig0:
+        dgamma = _plastic_multiplier(q_trial, ep_n, dt, shear, e0, de, r0, dr, table)
+        scale = 1.0 - 3.0 * shear * dgamma / q_trial
+    dev1, dev2, dev3 = dev[0] * scale, dev[1] * scale, dev[2] * scale
+    pressure = bulk * vol
+    tau1, tau2 = pressure + 2.0 * shear * dev1, pressure + 2.0 * shear * dev2
+    tau3 = pressure + 2.0 * shear * dev3
+    be1 = math.exp(2.0 * (dev1 + vol / 3.0))
+    be2 = math.exp(2.0 * (dev2 + vol / 3.0))
+    tau[0] = c * c * tau1 + s * s * tau2
+    tau[1] = c * s * (tau1 - tau2)
+    tau[2] = s * s * tau1 + c * c * tau2
+    tau[3] = tau3
+    be[0] = c * c * be1 + s * s * be2
+    be[1] = c * s * (be1 - be2)
+    be[2] = s * s * be1 + c * c * be2
+    be[3] = math.exp(2.0 * (dev3 + vol / 3.0))
+    if not with_tangent:
+        return dgamma
+    # ∂τ/∂b_trial: isotropic tensor function of the in-plane block (eigenprojections E1, E2) plus the
+    # out-of-plane principal value (de Souza Neto et al., appendix A); ∂τ_i/∂b_j = D_ij / (2 b_j).
+    d = work[:3, :3]
+    _principal_tangent(dev, dgamma, q_trial, ep_n, dt, bulk, shear, e0, de, r0, dr, table, d)
+    bp = work[3, :3]
+    bp[0], bp[1], bp[2] = b1, b2, byy
+    for j in range(3):
+        for i in range(3):
+            d[i, j] /= 2.0 * bp[j]
+    if b1 - b2 > 1e-8 * b1:
+        spin = (tau1 - tau2) / (b1 - b2)
+    else:
+        spin = d[0, 0] - d[0, 1]
+    # Eigenprojections flat (xx, xz, zz); the xz column of a map on symmetric tensors counts xz and zx.
+    p1x, p1s, p1z = c * c, c * s, s * s
+    p2x, p2s, p2z = s * s, -c * s, c * c
+    rows1, rows2 = work[13, :3], work[14, :3]
+    rows1[0], rows1[1], rows1[2] = p1x, p1s, p1z
+    rows2[0], rows2[1], rows2[2] = p2x, p2s, p2z
+    db = work[5:9, :4]
+    for r in range(3):
+        for k in range(3):
+            weight = 2.0 if k == 1 else 1.0
+            value = weight * (
+                d[0, 0] * rows1[r] * rows1[k] + d[0, 1] * rows1[r] * rows2[k]
+                + d[1, 0] * rows2[r] * rows1[k] + d[1, 1] * rows2[r] * rows2[k]
+            )
+            iso = (1.0 if r == k else 0.0) - weight * (rows1[r] * rows1[k] + rows2[r] * rows2[k])
+            db[r, k] = value + spin * iso
+        db[r, 3] = d[0, 2] * rows1[r] + d[1, 2] * rows2[r]
+    for k in range(3):
+        weight = 2.0 if k == 1 else 1.0
+        db[3, k] = weight * (d[2, 0] * rows1[k] + d[2, 1] * rows2[k])
+    db[3, 3] = d[2, 2]
+    # ∂b_trial/∂F: b = F M F^T with M = F_n^{-1} b_n F_n^{-T}, so ∂b_ij/∂F_kl = δ_ik Q_lj + δ_jk Q_li,
+    # Q = F_n^{-1} b_n ΔF^T; out of plane b_yy = (F_yy / F_n,yy)² b_n,yy.
+    u00 = i00 * a00 + i01 * a01
+    u01 = i00 * a01 + i01 * a11
+    u10 = i10 * a00 + i11 * a01
+    u11 = i10 * a01 + i11 * a11
+    q00 = u00 * d00 + u01 * d01
+    q01 = u00 * d10 + u01 * d11
+    q10 = u10 * d00 + u11 * d01
+    q11 = u10 * d10 + u11 * d11
+    dbdf = work[9:13]
+    dbdf[:] = 0.0
+    dbdf[0, 0], dbdf[0, 1] = 2.0 * q00, 2.0 * q10
+    dbdf[1, 0], dbdf[1, 1], dbdf[1, 2], dbdf[1, 3] = q01, q11, q00, q10
+    dbdf[2, 2], dbdf[2, 3] = 2.0 * q01, 2.0 * q11
+    dbdf[3, 4] = 2.0 * d33 * be_n[3] / f_n[4]
+    for r in range(4):
+        for k in range(5):
+            acc = 0.0
+            for m in range(4):
+                acc += db[r, m] * dbdf[m, k]
+            dtau[r, k] = acc
+    return dgamma
+
+
+@njit(cache=True)
+def _deformation_gradient(
+    ue: np.ndarray, dndx: np.ndarray, shape: np.ndarray, radius: float, axisymmetric: bool, out: np.ndarray
+) -> None:
+    """Flat F at one point from nodal displacements ue (4, 2); hoop stretch 1 + u_x/R when axisymmetric."""
+    f00, f01, f10, f11 = 1.0, 0.0, 0.0, 1.0
+    ux = 0.0
+    for a in range(4):
+        f00 += ue[a, 0] * dndx[a, 0]
+        f01 += ue[a, 0] * dndx[a, 1]
+        f10 += ue[a, 1] * dndx[a, 0]
+        f11 += ue[a, 1] * dndx[a, 1]
+        ux += shape[a] * ue[a, 0]
+    out[0], out[1], out[2], out[3] = f00, f01, f10, f11
+    out[4] = 1.0 + ux / radius if axisymmetric else 1.0
+
+
+@njit(cache=True)
+def _gradient_derivatives(
+    f: np.ndarray, dndx: np.ndarray, shape: np.ndarray, radius: float, axisymmetric: bool,
+    dfdu: np.ndarray, djdu: np.ndarray,
+) -> float:
+    """∂F/∂u (5, 8) and ∂J/∂u (8,) at one point (F is linear in the nodal displacements); returns J."""
+    dfdu[:] = 0.0
+    for a in range(4):
+        dfdu[0, 2 * a] = dndx[a, 0]
+        dfdu[1, 2 * a] = dndx[a, 1]
+        dfdu[2, 2 * a + 1] = dndx[a, 0]
+        dfdu[3, 2 * a + 1] = dndx[a, 1]
+        if axisymmetric:
+            dfdu[4, 2 * a] = shape[a] / radius
+    det_plane = f[0] * f[3] - f[1] * f[2]
+    for k in range(8):
+        d_det = f[3] * dfdu[0, k] + f[0] * dfdu[3, k] - f[1] * dfdu[2, k] - f[2] * dfdu[1, k]
+        djdu[k] = f[4] * d_det + det_plane * dfdu[4, k]
+    return det_plane * f[4]
+
+
+@njit(cache=True)
+def _element_state(
+    ue: np.ndarray,
+    dndx: np.ndarray,
+    shape: np.ndarray,
+    radius: np.ndarray,
+    weight: np.ndarray,
+    fbar_n: np.ndarray,
+    be_n: np.ndarray,
+    ep_n: np.ndarray,
+    dt: float,
+    bulk: float,
+    shear: float,
+    axisymmetric: bool,
+    e0: float,
+    de: float,
+    r0: float,
+    dr: float,
+    table: np.ndarray,
+    with_tangent: bool,
+    scratch: np.ndarray,
+    dtau: np.ndarray,
+    dfdu: np.ndarray,
+    djdu: np.ndarray,
+    work: np.ndarray,
+    force: np.ndarray,
+    tangent: np.ndarray,
+    fbar: np.ndarray,
+    tau: np.ndarray,
+    be: np.ndarray,
+    dgamma: np.ndarray,
+) -> float:
+    """Internal force (8,) and, with_tangent, its exact derivative (8, 8) of one F-bar quad; returns J̄.
+
+    :param ue: nodal displacements (4, 2) in mm.
+    :param dndx: (5, 4, 2) reference shape-function gradients at the 4 Gauss points and the centre.
+    :param shape: (5, 4) shape-function values there; radius: (5,) reference x there.
+    :param weight: (4,) Gauss weight × reference Jacobian (× 2π R when axisymmetric).
+    :param scratch: (5, 5) F at the 4 Gauss points and the centre; dtau (4, 4, 5) ∂τ/∂F̄ per Gauss point;
+        dfdu (5, 5, 8) and djdu (5, 8) ∂F/∂u and ∂J/∂u per point; work (15, 5).
+    """
+    for q in range(5):
+        _deformation_gradient(ue, dndx[q], shape[q], radius[q], axisymmetric, scratch[q])
+    f_centre = scratch[4]
+    j_centre = _gradient_derivatives(f_centre, dndx[4], shape[4], radius[4], axisymmetric, dfdu[4], djdu[4])
+    # F-bar: rescale F (axisymmetric: all of it, cube root; plane strain: in-plane, square root) to det = J̄.
+    power = 1.0 / 3.0 if axisymmetric else 0.5
+    scaled = 5 if axisymmetric else 4
+    force[:] = 0.0
+    if with_tangent:
+        tangent[:] = 0.0
+    for q in range(4):
+        f = scratch[q]
+        jac = _gradient_derivatives(f, dndx[q], shape[q], radius[q], axisymmetric, dfdu[q], djdu[q])
+        alpha = (j_centre / jac) ** power
+        for k in range(5):
+            fbar[q, k] = alpha * f[k] if k < scaled else f[k]
+        dgamma[q] = hencky_return_map(
+            fbar[q], fbar_n[q], be_n[q], ep_n[q], dt, bulk, shear, e0, de, r0, dr, table, tau[q], be[q],
+            with_tangent, dtau[q], work,
+        )
+        # Virtual work ∫ σ(F̄) : ∇_x δu dv on the current configuration, dv = J dV, σ(F̄) = τ̄ / J̄.
+        scale = weight[q] * jac / j_centre
+        det_plane = f[0] * f[3] - f[1] * f[2]
+        g00, g01, g10, g11 = f[3] / det_plane, -f[1] / det_plane, -f[2] / det_plane, f[0] / det_plane
+        t = tau[q]
+        hoop = 1.0 / (radius[q] * f[4]) if axisymmetric else 0.0
+        for a in range(4):
+            gx = dndx[q, a, 0] * g00 + dndx[q, a, 1] * g10
+            gz = dndx[q, a, 0] * g01 + dndx[q, a, 1] * g11
+            force[2 * a] += scale * (t[0] * gx + t[1] * gz + t[3] * shape[q, a] * hoop)
+            force[2 * a + 1] += scale * (t[1] * gx + t[2] * gz)
+        if not with_tangent:
+            continue
+        for k in range(8):
+            # Chain rule through J (scale), F-bar (α), the material tangent and the spatial gradients.
+            d_log_ratio = djdu[q, k] / jac - djdu[4, k] / j_centre
+            d_scale = scale * d_log_ratio
+            d_alpha = -power * alpha * d_log_ratio
+            dt0 = dt1 = dt2 = dt3 = 0.0
+            for m in range(scaled):
+                dfbar = d_alpha * f[m] + alpha * dfdu[q, m, k]
+                dt0 += dtau[q, 0, m] * dfbar
+                dt1 += dtau[q, 1, m] * dfbar
+                dt2 += dtau[q, 2, m] * dfbar
+                dt3 += dtau[q, 3, m] * dfbar
+            # d(F^{-1}) = −F^{-1} dF F^{-1} (in-plane block).
+            h00, h01, h10, h11 = dfdu[q, 0, k], dfdu[q, 1, k], dfdu[q, 2, k], dfdu[q, 3, k]
+            m00 = h00 * g00 + h01 * g10
+            m01 = h00 * g01 + h01 * g11
+            m10 = h10 * g00 + h11 * g10
+            m11 = h10 * g01 + h11 * g11
+            dg00 = -(g00 * m00 + g01 * m10)
+            dg01 = -(g00 * m01 + g01 * m11)
+            dg10 = -(g10 * m00 + g11 * m10)
+            dg11 = -(g10 * m01 + g11 * m11)
+            d_hoop = -hoop * dfdu[q, 4, k] / f[4] if axisymmetric else 0.0
+            for a in range(4):
+                nx, nz = dndx[q, a, 0], dndx[q, a, 1]
+                gx = nx * g00 + nz * g10
+                gz = nx * g01 + nz * g11
+                dgx = nx * dg00 + nz * dg10
+                dgz = nx * dg01 + nz * dg11
+                fx = t[0] * gx + t[1] * gz + t[3] * shape[q, a] * hoop
+                fz = t[1] * gx + t[2] * gz
+                dfx = dt0 * gx + t[0] * dgx + dt1 * gz + t[1] * dgz + shape[q, a] * (dt3 * hoop + t[3] * d_hoop)
+                dfz = dt1 * gx + t[1] * dgx + dt2 * gz + t[2] * dgz
+                tangent[2 * a, k] += scale * dfx + d_scale * fx
+                tangent[2 * a + 1, k] += scale * dfz + d_scale * fz
+    return j_centre
+
+
+@njit(cache=True)
+def element_forces_tangents(
+    elements: np.ndarray,
+    u: np.ndarray,
+    dndx: np.ndarray,
+    shape: np.ndarray,
+    radius: np.ndarray,
+    weight: np.ndarray,
+    fbar_n: np.ndarray,
+    be_n: np.ndarray,
+    ep_n: np.ndarray,
+    dt: float,
+    bulk: float,
+    shear: float,
+    axisymmetric: bool,
+    e0: float,
+    de: float,
+    r0: float,
+    dr: float,
+    table: np.ndarray,
+    with_tangent: bool,
+    force: np.ndarray,
+    tangent: np.ndarray,
+    fbar: np.ndarray,
+    tau: np.ndarray,
+    be: np.ndarray,
+    dgamma: np.ndarray,
+    j_centre: np.ndarray,
+) -> bool:
+    """Element internal forces (m, 8), consistent tangents (m, 8, 8) and trial Gauss-point states.
+
+    Returns False when some element has no finite state (inverted element or a non-positive stretch), so
+    the caller can cut the step back.
+    """
+    m = elements.shape[0]
+    ue = np.empty((4, 2))
+    scratch = np.empty((5, 5))
+    dtau = np.empty((4, 4, 5))
+    dfdu = np.empty((5, 5, 8))
+    djdu = np.empty((5, 8))
+    work = np.empty((15, 5))
+    ok = True
+    for e in range(m):
+        for a in range(4):
+            ue[a, 0] = u[2 * elements[e, a]]
+            ue[a, 1] = u[2 * elements[e, a] + 1]
+        j_centre[e] = _element_state(
+            ue, dndx[e], shape, radius[e], weight[e], fbar_n[e], be_n[e], ep_n[e], dt, bulk, shear,
+            axisymmetric, e0, de, r0, dr, table, with_tangent, scratch, dtau, dfdu, djdu, work,
+            force[e], tangent[e], fbar[e], tau[e], be[e], dgamma[e],
+        )
+        if not (np.all(np.isfinite(force[e])) and j_centre[e] > 0.0):
+            ok = False
+    return ok
+
+
+
+@njit(cache=True)
+def contact_forces(
+    nodes: np.ndarray,
+    u: np.ndarray,
+    surface: np.ndarray,
+    x_start: np.ndarray,
+    die_z: float,
+    normal_stiffness: float,
+    friction: float,
+    slip_scale: float,
+    normal: np.ndarray,
+    tangential: np.ndarray,
+    tangent: np.ndarray,
+) -> None:
+    """Penalty contact of surface nodes with the rigid flat die z = die_z, regularised Coulomb friction.
+
+    A node is active when it is above the die plane (penetration g = z − die_z > 0): the normal force
+    f_n = k_n g pushes it down, and it is released as soon as g ≤ 0 (no tensile contact force).
+    Friction opposes the slip s = x − x_start of the increment: f_t = −μ f_n (2/π) arctan(s / slip_scale),
+    the arctan law of rigid-plastic forging codes (Chen & Kobayashi 1978): full Coulomb sliding once the
+    slip exceeds a few slip_scale, a stiff viscous stick below — smooth, so Newton stays quadratic where a
+    stick/slip switch would chatter. Writes per surface node: normal (f_n ≥ 0), tangential (signed force on
+    the body along x), tangent (2×2 derivative of the residual contribution (−f_t, f_n) w.r.t. (u_x, u_z)).
+    """
+    for s in range(surface.size):
+        n = surface[s]
+        gap = nodes[n, 1] + u[2 * n + 1] - die_z
+        tangent[s, :, :] = 0.0
+        if gap <= 0.0:
+            normal[s] = 0.0
+            tangential[s] = 0.0
+            continue
+        fn = normal_stiffness * gap
+        xi = (nodes[n, 0] + u[2 * n] - x_start[s]) / slip_scale
+        shape = (2.0 / math.pi) * math.atan(xi)
+        normal[s] = fn
+        tangential[s] = -friction * fn * shape
+        tangent[s, 0, 0] = friction * fn * (2.0 / math.pi) / ((1.0 + xi * xi) * slip_scale)
+        tangent[s, 0, 1] = friction * normal_stiffness * shape
+        tangent[s, 1, 1] = normal_stiffness

@@ -1,0 +1,221 @@
+"""The implicit FE solver as a Process (SPEC §5): one 1 s control interval per ``step``.
+
+Interval rule (the same as ``forgerl.fe.homogeneous``): FE steps of ``fe_step_length`` (paper Eq. 19), the
+last one shortened to end the interval or cut where the stroke is reached; σ and F averaged over the
+interval's FE steps weighted by their length; v and d reported at the end. An FE step that does not converge
+is halved (``SolverSettings.max_cutbacks`` times) before ``FESolverError`` ends the episode.
+
+Full-part scaling (``force_n`` is the force of the full part on one die):
+
+- cylinder: the axisymmetric quarter integrates the full 2π ring of the upper half, so the die force of the
+  model is already that of the full part;
+- bone: the plane-strain quarter gives a force per mm of depth for half the length; the full part's force is
+  2 × (quarter force per mm) × ``FESettings.bone_depth_mm``. The paper gives no depth: the default is the one
+  of the homogeneous stand-in (``forgerl.fe.homogeneous.BONE_DEPTH_MM``), so both Processes agree.
+
+Measured stress σ (SPEC §4): cylinder, the von Mises stress of the element group ``"chosen"`` (default: the
+element at the specimen centre; ``FESettings.chosen_element`` picks another); bone, the average von Mises stress
+of the ``"base"`` and ``"shaft"`` groups, σ = the larger one.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from forgerl.errors import InputError
+from forgerl.fe.homogeneous import BONE_DEPTH_MM
+from forgerl.fe.mesh import DEFAULT_CYLINDER_MESH, Mesh, cylinder_mesh, parse_mesh_size
+from forgerl.fe.solver import Solver, SolverSettings, SolverState
+from forgerl.fe.yield_table import YieldTable
+from forgerl.process import CONTROL_INTERVAL_S, Geometry, Measurement, fe_step_length
+
+if TYPE_CHECKING:
+    from forgerl.fe.surface import FlowStressSurface
+
+DEFAULT_BONE_MESH = "96x16"
+"""Bone mesh: elements along the length × through the half height (``forgerl.fe.bone_mesh``)."""
+
+
+def _default_solver() -> SolverSettings:
+    from forgerl.fe.material import load_parameters
+
+    material = load_parameters()
+    return SolverSettings(youngs_modulus_mpa=material.youngs_modulus_mpa, poisson=material.poisson_ratio)
+
+
+@dataclass(frozen=True)
+class FESettings:
+    """Settings of the FE Process.
+
+    :param mesh: ``"NRxNZ"``; cylinder: radial × axial (default 20x32); bone: along × through (default 96x16).
+        ``None`` takes the geometry's default.
+    :param solver: material constants (E, ν from the parameter file), friction μ and numerics.
+    :param bone_depth_mm: out-of-plane depth (mm) of the bone for the full-part force.
+    :param chosen_element: element id measured on the cylinder instead of the group ``"chosen"``.
+    :param flow_curve: a yield table that replaces the episode surface's (``--flow-curve``).
+    """
+
+    mesh: str | None = None
+    solver: SolverSettings = field(default_factory=_default_solver)
+    bone_depth_mm: float = BONE_DEPTH_MM
+    chosen_element: int | None = None
+    flow_curve: YieldTable | None = None
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.bone_depth_mm) and self.bone_depth_mm > 0.0):
+            raise InputError(f"bone depth {self.bone_depth_mm!r} mm must be > 0")
+
+
+def build_mesh(geometry: Geometry, mesh: str | None) -> Mesh:
+    """The geometry's mesh at this size (``NRxNZ``)."""
+    if geometry.name == "cylinder":
+        return cylinder_mesh(mesh or DEFAULT_CYLINDER_MESH)
+    if geometry.name == "bone":
+        from forgerl.fe.bone_mesh import bone_mesh
+
+        along, through = parse_mesh_size(mesh or DEFAULT_BONE_MESH)
+        return bone_mesh(along, through)
+    raise InputError(f"no FE model for geometry {geometry.name!r}; allowed: cylinder, bone")
+
+
+@dataclass
+class FEProcessState:
+    """A branch point of an episode: solver state plus the Process's own bookkeeping."""
+
+    solver: SolverState
+    table_args: tuple
+    velocity_mm_s: float
+    done: bool
+
+
+class FEProcess:
+    """The FE Process of the module docstring.
+
+    :param geometry: ``CYLINDER`` or ``BONE``.
+    :param settings: mesh, material, friction and numerics.
+    """
+
+    def __init__(self, geometry: Geometry, settings: FESettings | None = None) -> None:
+        self.geometry = geometry
+        self.settings = settings or FESettings()
+        self.mesh = build_mesh(geometry, self.settings.mesh)
+        self.groups = self._stress_groups()
+        placeholder = YieldTable(np.zeros(1), np.zeros(1), np.ones((1, 1)))
+        self.solver = Solver(self.mesh, placeholder, self.settings.solver, top_z=geometry.half_height_mm)
+        self._velocity = geometry.initial_velocity_mm_s
+        self._done = False
+        self._ready = False
+
+    def _stress_groups(self) -> dict[str, np.ndarray]:
+        if self.geometry.name == "bone":
+            return {name: self.mesh.groups[name] for name in ("base", "shaft")}
+        chosen = self.settings.chosen_element
+        if chosen is None:
+            return {"chosen": self.mesh.groups["chosen"]}
+        if not 0 <= chosen < self.mesh.n_elements:
+            raise InputError(f"chosen element {chosen} is not in the mesh (0 … {self.mesh.n_elements - 1})")
+        return {"chosen": np.array([chosen], np.int64)}
+
+    @property
+    def force_scale(self) -> float:
+        """Full-part force (N) per unit of the model's die force."""
+        return 1.0 if self.mesh.axisymmetric else 2.0 * self.settings.bone_depth_mm
+
+    def reset(self, surface: FlowStressSurface | None) -> Measurement:
+        """Fresh workpiece at d = 0, v = the geometry's initial velocity; the yield table from the surface.
+
+        ``surface`` may be None only when ``FESettings.flow_curve`` replaces it.
+        """
+        table = self.settings.flow_curve
+        if table is None:
+            if surface is None:
+                raise InputError("reset needs a flow-stress surface unless a flow curve replaces it")
+            table = surface.yield_table(self.settings.solver.youngs_modulus_mpa)
+        self.solver.reset(table)
+        self._velocity = self.geometry.initial_velocity_mm_s
+        self._done = False
+        self._ready = True
+        zeros = {name: 0.0 for name in self.groups}
+        return self._measurement(0.0, 0.0, zeros, 0, 0, 0)
+
+    def step(self, die_velocity_mm_s: float) -> Measurement:
+        """One control interval at this die velocity (mm/s, > 0).
+
+        :raises InputError: for a velocity that is not a positive finite number.
+        :raises FESolverError: when an FE step fails after all cut-backs (the state stays at the last
+            converged increment).
+        """
+        v = die_velocity_mm_s
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0.0):
+            raise InputError(f"die velocity {v!r} mm/s is not allowed; it must be a finite number > 0")
+        if not self._ready:
+            raise RuntimeError("reset() must be called before step()")
+        if self._done:
+            raise RuntimeError("the episode is done: the stroke has been reached")
+        g = self.geometry
+        ts = fe_step_length(v, g.initial_velocity_mm_s)
+        ends = np.minimum(np.arange(1, math.ceil(CONTROL_INTERVAL_S / ts - 1e-9) + 1) * ts, CONTROL_INTERVAL_S)
+        d0 = self.solver.state.die_displacement_mm
+        t_stroke = (g.stroke_mm - d0) / v
+        if t_stroke <= CONTROL_INTERVAL_S:
+            ends = np.append(ends[ends < t_stroke - 1e-9 * ts], t_stroke)
+        lengths = np.diff(ends, prepend=0.0)
+        force = np.zeros(lengths.size)
+        group_stress = {name: np.zeros(lengths.size) for name in self.groups}
+        increments = iterations = cutbacks = 0
+        for k, h in enumerate(lengths):
+            stats = self.solver.advance(float(h), v)
+            increments += stats.increments
+            iterations += stats.iterations
+            cutbacks += stats.cutbacks
+            force[k] = self.solver.die_force() * self.force_scale
+            stress = self.solver.element_stress()
+            for name, ids in self.groups.items():
+                group_stress[name][k] = stress[ids].mean()
+        if t_stroke <= CONTROL_INTERVAL_S:
+            # Land exactly on the stroke whatever the round-off of the summed increments.
+            self.solver.state.die_displacement_mm = g.stroke_mm
+            self._done = True
+        self._velocity = v
+        weights = lengths / lengths.sum()
+        averages = {name: float(values @ weights) for name, values in group_stress.items()}
+        return self._measurement(float(force @ weights), max(averages.values()), averages, increments,
+                                 iterations, cutbacks)
+
+    def _measurement(self, force_n: float, stress_mpa: float, group_stress: dict[str, float], increments: int,
+                     iterations: int, cutbacks: int) -> Measurement:
+        governing = self.groups[max(group_stress, key=group_stress.__getitem__)]
+        state = self.solver.state
+        return Measurement(
+            time_s=state.time_s,
+            force_n=force_n,
+            die_velocity_mm_s=self._velocity,
+            displacement_mm=state.die_displacement_mm,
+            element_stress_mpa=stress_mpa,
+            done=self._done,
+            info={
+                "group_stress_mpa": group_stress,
+                "plastic_strain": float(self.solver.element_plastic_strain()[governing].mean()),
+                "plastic_strain_rate_per_s": float(self.solver.element_plastic_rate()[governing].mean()),
+                "contact_size_mm": self.solver.contact_extent(),
+                "fe_increments": increments,
+                "newton_iterations": iterations,
+                "cutbacks": cutbacks,
+            },
+        )
+
+    def get_state(self) -> FEProcessState:
+        """A deep copy of everything an episode needs to continue from here."""
+        return FEProcessState(self.solver.state.copy(), self.solver.table_args, self._velocity, self._done)
+
+    def set_state(self, state: FEProcessState) -> None:
+        """Continue from a state of ``get_state`` (it is copied, so it can be restored again)."""
+        self.solver.state = state.solver.copy()
+        self.solver.table_args = state.table_args
+        self._velocity = state.velocity_mm_s
+        self._done = state.done
+        self._ready = True
