@@ -6,22 +6,12 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from forgerl.cli import Command, Figures
+from forgerl.cli import Command, Figures, positive_int
 from forgerl.errors import InputError
 from forgerl.process import GEOMETRIES, INITIAL_STRAIN_RATE, geometry_by_name
 
 if TYPE_CHECKING:
     from forgerl.fe.process import FESettings
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"{value} is not allowed; it must be > 0")
-    return value
 
 
 def _configure_surface(p: argparse.ArgumentParser) -> None:
@@ -61,7 +51,7 @@ def _run_surface(args: argparse.Namespace) -> Figures:
 
 
 def _configure_surface_stats(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--n", type=_positive_int, default=1000, help="number of surfaces (default 1000)")
+    p.add_argument("--n", type=positive_int, default=1000, help="number of surfaces (default 1000)")
     p.add_argument("--plot", type=Path, metavar="DIR", help="write the histograms of Fig. 11 into DIR")
 
 
@@ -200,19 +190,6 @@ def _run_simulate(args: argparse.Namespace) -> Figures:
     return figures
 
 
-def _configure_bench(p: argparse.ArgumentParser) -> None:
-    p.add_argument("target", choices=("fe",), help="what to time: fe (full FE episodes of the fixed profile)")
-    p.add_argument("--geometry", default="cylinder", help=f"one of: {', '.join(GEOMETRIES)} (default cylinder)")
-    p.add_argument("--repeats", type=_positive_int, default=3, help="timed episodes; the median is reported (3)")
-    p.add_argument("--mesh", metavar="NRxNZ", help="FE mesh (default: 20x32 cylinder, 96x16 bone)")
-
-
-def _run_bench(args: argparse.Namespace) -> Figures:
-    from forgerl.fe.bench import bench_fe
-
-    return bench_fe(geometry_by_name(args.geometry), args.mesh, args.repeats, args.seed)
-
-
 COMMANDS: list[Command] = [
     Command("surface", "one synthetic flow-stress surface: peak stresses at the test rates", _configure_surface,
             _run_surface),
@@ -221,6 +198,4 @@ COMMANDS: list[Command] = [
     Command("profile", "the fixed acceleration profile of a geometry (SPEC §3)", _configure_profile, _run_profile),
     Command("simulate", "one FE episode of a velocity program: figures, per-interval CSV, mesh pictures",
             _configure_simulate, _run_simulate),
-    Command("bench", "speed benchmark: median wall time of full FE episodes on one core", _configure_bench,
-            _run_bench),
 ]

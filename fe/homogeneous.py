@@ -11,8 +11,9 @@ volume conservation makes its footprint A_b·h_b/h. The die force is Σ σ·A ov
   0.79), as in the FE's base-then-shaft contact sequence. The paper gives no width or base length, so the
   footprints are an equivalent choice: a constant depth of ``BONE_DEPTH_MM`` (plane strain, as in our FE
   section: volume conservation then stretches only the length) with two bases of ``BONE_BASE_LENGTH_MM``
-  each and the shaft taking the rest of the 151 mm. This keeps the force at the stroke (≈ 1.1 MN at
-  61 MPa) inside the observation scale ``BONE.force_scale_n``. The measured stress is the larger of the
+  each and the shaft taking the rest of the 151 mm. The force at the stroke is ≈ 1.1 MN at
+  61 MPa, well inside the observation scale ``BONE.force_scale_n`` (set by the FE, whose friction hill
+  reaches ≈ 37 MN). The measured stress is the larger of the
   two group stresses, as SPEC §4 defines σ for the bone; a group not yet in contact reports 0 MPa.
 
 Interval rule (SPEC §5, the same as the FE): substeps of ``fe_step_length`` (the last one shortened to end

@@ -33,24 +33,27 @@ RETURN_MAP_RTOL = 1e-13
 """Relative tolerance on the yield function of the local return-map solve (tight: the FD tangent needs it)."""
 
 
+@njit(cache=True, inline="always")
+def _grid_coordinate(position: float, n: int) -> tuple[float, float]:
+    """Position in grid steps clamped to 0 … n − 1, and 1.0 inside the grid or 0.0 where it was clamped."""
+    if position <= 0.0:
+        return 0.0, 0.0
+    if position >= n - 1:
+        return float(n - 1), 0.0
+    return position, 1.0
+
+
 @njit(cache=True)
-def yield_stress(
-    plastic_strain: float, log10_rate: float, e0: float, de: float, r0: float, dr: float, table: np.ndarray
-) -> tuple[float, float, float]:
-    """Bilinear σ_y (MPa) and its derivatives ∂σ/∂ε̄p, ∂σ/∂log10(ε̄̇p); edge values held outside the grids."""
+def yield_stress(plastic_strain: float, log10_rate: float, flow: tuple) -> tuple[float, float, float]:
+    """Bilinear σ_y (MPa) and its derivatives ∂σ/∂ε̄p, ∂σ/∂log10(ε̄̇p); edge values held outside the grids.
+
+    :param flow: the yield table as ``YieldTable.kernel_args()``: (ε̄p origin, ε̄p step, log10-rate origin,
+        log10-rate step, stress (n_p, n_r) in MPa).
+    """
+    e0, de, r0, dr, table = flow
     n_e, n_r = table.shape
-    u = (plastic_strain - e0) / de
-    inside_e = 1.0
-    if u <= 0.0:
-        u, inside_e = 0.0, 0.0
-    elif u >= n_e - 1:
-        u, inside_e = float(n_e - 1), 0.0
-    w = (log10_rate - r0) / dr
-    inside_r = 1.0
-    if w <= 0.0:
-        w, inside_r = 0.0, 0.0
-    elif w >= n_r - 1:
-        w, inside_r = float(n_r - 1), 0.0
+    u, inside_e = _grid_coordinate((plastic_strain - e0) / de, n_e)
+    w, inside_r = _grid_coordinate((log10_rate - r0) / dr, n_r)
     i = min(int(u), max(n_e - 2, 0))
     j = min(int(w), max(n_r - 2, 0))
     i1 = min(i + 1, n_e - 1)
@@ -68,16 +71,17 @@ def yield_stress(
 
 @njit(cache=True)
 def _plastic_multiplier(
-    q_trial: float, ep_n: float, dt: float, shear: float, e0: float, de: float, r0: float, dr: float, table: np.ndarray
+    q_trial: float, ep_n: float, dt: float, shear: float, flow: tuple
 ) -> float:
     """Δγ solving q_trial − 3GΔγ − σ_y(ε̄p_n + Δγ, log10(Δγ/dt)) = 0 by bracketed Newton (Φ(0) > 0 assumed)."""
+    r0 = flow[2]
     lo, hi = 0.0, q_trial / (3.0 * shear)
-    sig0, _, _ = yield_stress(ep_n, r0, e0, de, r0, dr, table)
+    sig0, _, _ = yield_stress(ep_n, r0, flow)
     x = max(q_trial - sig0, 0.0) / (3.0 * shear)
     for _ in range(100):
         rate = x / dt
         log_rate = math.log10(rate) if rate > 0.0 else r0 - 1.0
-        sig, h_e, h_r = yield_stress(ep_n + x, log_rate, e0, de, r0, dr, table)
+        sig, h_e, h_r = yield_stress(ep_n + x, log_rate, flow)
         phi = q_trial - 3.0 * shear * x - sig
         if abs(phi) <= RETURN_MAP_RTOL * q_trial:
             return x
@@ -93,10 +97,18 @@ def _plastic_multiplier(
     return x
 
 
+@njit(cache=True, inline="always")
+def _product_2x2(
+    a00: float, a01: float, a10: float, a11: float, b00: float, b01: float, b10: float, b11: float
+) -> tuple[float, float, float, float]:
+    """The 2×2 matrix product A B, row-major."""
+    return a00 * b00 + a01 * b10, a00 * b01 + a01 * b11, a10 * b00 + a11 * b10, a10 * b01 + a11 * b11
+
+
 @njit(cache=True)
 def _principal_tangent(
-    dev: np.ndarray, dgamma: float, q_trial: float, ep_n: float, dt: float, bulk: float, shear: float,
-    e0: float, de: float, r0: float, dr: float, table: np.ndarray, out: np.ndarray,
+    dev: np.ndarray, dgamma: float, q_trial: float, ep_n: float, dt: float, moduli: tuple, flow: tuple,
+    out: np.ndarray,
 ) -> None:
     """∂τ_i/∂ε_j (3, 3) of the principal Kirchhoff stresses w.r.t. the principal trial log strains (MPa).
 
@@ -104,11 +116,12 @@ def _principal_tangent(
     rate-dependent hardening H = ∂σ_y/∂ε̄p + ∂σ_y/∂log10(ε̄̇p) / (ln10 Δγ), since ε̄̇p = Δγ/dt.
     :param dev: trial deviatoric principal log strains (3,).
     """
+    bulk, shear = moduli
     factor = 1.0
     plastic = 0.0
     norm = math.sqrt(dev[0] * dev[0] + dev[1] * dev[1] + dev[2] * dev[2])
     if dgamma > 0.0 and norm > 0.0:
-        _, h_e, h_r = yield_stress(ep_n + dgamma, math.log10(dgamma / dt), e0, de, r0, dr, table)
+        _, h_e, h_r = yield_stress(ep_n + dgamma, math.log10(dgamma / dt), flow)
         hardening = h_e + h_r / (LN10 * dgamma)
         factor = 1.0 - 3.0 * shear * dgamma / q_trial
         plastic = 6.0 * shear * shear * (1.0 / (3.0 * shear + hardening) - dgamma / q_trial) / (norm * norm)
@@ -125,13 +138,8 @@ def hencky_return_map(
     be_n: np.ndarray,
     ep_n: float,
     dt: float,
-    bulk: float,
-    shear: float,
-    e0: float,
-    de: float,
-    r0: float,
-    dr: float,
-    table: np.ndarray,
+    moduli: tuple,
+    flow: tuple,
     tau: np.ndarray,
     be: np.ndarray,
     with_tangent: bool,
@@ -143,27 +151,20 @@ def hencky_return_map(
     :param f: deformation gradient at t_{n+1} (flat, see module docstring); f_n the one at t_n.
     :param be_n: elastic left Cauchy–Green tensor at t_n (flat symmetric).
     :param dt: increment length (s), for the plastic strain rate Δγ/dt.
-    :param bulk: bulk modulus K (MPa); shear: shear modulus G (MPa).
+    :param moduli: (bulk modulus K, shear modulus G) in MPa; flow: the yield table (see ``yield_stress``).
     :param with_tangent: also write dtau (4, 5) = ∂τ/∂F, the algorithmic (consistent) material tangent.
     :param work: (15, 5) scratch space.
     """
+    bulk, shear = moduli
     # Incremental gradient ΔF = F F_n^{-1} (in-plane block and out-of-plane scalar).
     det_n = f_n[0] * f_n[3] - f_n[1] * f_n[2]
     i00, i01, i10, i11 = f_n[3] / det_n, -f_n[1] / det_n, -f_n[2] / det_n, f_n[0] / det_n
-    d00 = f[0] * i00 + f[1] * i10
-    d01 = f[0] * i01 + f[1] * i11
-    d10 = f[2] * i00 + f[3] * i10
-    d11 = f[2] * i01 + f[3] * i11
+    d00, d01, d10, d11 = _product_2x2(f[0], f[1], f[2], f[3], i00, i01, i10, i11)
     d33 = f[4] / f_n[4]
     # Trial elastic b_e = ΔF b_e,n ΔF^T.
     a00, a01, a11 = be_n[0], be_n[1], be_n[2]
-    t00 = d00 * a00 + d01 * a01
-    t01 = d00 * a01 + d01 * a11
-    t10 = d10 * a00 + d11 * a01
-    t11 = d10 * a01 + d11 * a11
-    bxx = t00 * d00 + t01 * d01
-    bxz = t00 * d10 + t01 * d11
-    bzz = t10 * d10 + t11 * d11
+    t00, t01, t10, t11 = _product_2x2(d00, d01, d10, d11, a00, a01, a01, a11)
+    bxx, bxz, _, bzz = _product_2x2(t00, t01, t10, t11, d00, d10, d01, d11)
     byy = d33 * d33 * be_n[3]
     # Principal values and directions of the in-plane block (closed form; exact for equal eigenvalues too).
     mean = 0.5 * (bxx + bzz)
@@ -178,11 +179,11 @@ def hencky_return_map(
     dev = work[4, :3]
     dev[0], dev[1], dev[2] = eps1 - vol / 3.0, eps2 - vol / 3.0, eps3 - vol / 3.0
     q_trial = 2.0 * shear * math.sqrt(1.5 * (dev[0] * dev[0] + dev[1] * dev[1] + dev[2] * dev[2]))
-    sig0, _, _ = yield_stress(ep_n, r0, e0, de, r0, dr, table)
+    sig0, _, _ = yield_stress(ep_n, flow[2], flow)
     dgamma = 0.0
     scale = 1.0
     if q_trial > sig0:
-        dgamma = _plastic_multiplier(q_trial, ep_n, dt, shear, e0, de, r0, dr, table)
+        dgamma = _plastic_multiplier(q_trial, ep_n, dt, shear, flow)
         scale = 1.0 - 3.0 * shear * dgamma / q_trial
     dev1, dev2, dev3 = dev[0] * scale, dev[1] * scale, dev[2] * scale
     pressure = bulk * vol
@@ -203,7 +204,7 @@ def hencky_return_map(
     # ∂τ/∂b_trial: isotropic tensor function of the in-plane block (eigenprojections E1, E2) plus the
     # out-of-plane principal value (de Souza Neto et al., appendix A); ∂τ_i/∂b_j = D_ij / (2 b_j).
     d = work[:3, :3]
-    _principal_tangent(dev, dgamma, q_trial, ep_n, dt, bulk, shear, e0, de, r0, dr, table, d)
+    _principal_tangent(dev, dgamma, q_trial, ep_n, dt, moduli, flow, d)
     bp = work[3, :3]
     bp[0], bp[1], bp[2] = b1, b2, byy
     for j in range(3):
@@ -236,14 +237,8 @@ def hencky_return_map(
     db[3, 3] = d[2, 2]
     # ∂b_trial/∂F: b = F M F^T with M = F_n^{-1} b_n F_n^{-T}, so ∂b_ij/∂F_kl = δ_ik Q_lj + δ_jk Q_li,
     # Q = F_n^{-1} b_n ΔF^T; out of plane b_yy = (F_yy / F_n,yy)² b_n,yy.
-    u00 = i00 * a00 + i01 * a01
-    u01 = i00 * a01 + i01 * a11
-    u10 = i10 * a00 + i11 * a01
-    u11 = i10 * a01 + i11 * a11
-    q00 = u00 * d00 + u01 * d01
-    q01 = u00 * d10 + u01 * d11
-    q10 = u10 * d00 + u11 * d01
-    q11 = u10 * d10 + u11 * d11
+    u00, u01, u10, u11 = _product_2x2(i00, i01, i10, i11, a00, a01, a01, a11)
+    q00, q01, q10, q11 = _product_2x2(u00, u01, u10, u11, d00, d10, d01, d11)
     dbdf = work[9:13]
     dbdf[:] = 0.0
     dbdf[0, 0], dbdf[0, 1] = 2.0 * q00, 2.0 * q10
@@ -308,14 +303,9 @@ def _element_state(
     be_n: np.ndarray,
     ep_n: np.ndarray,
     dt: float,
-    bulk: float,
-    shear: float,
+    moduli: tuple,
     axisymmetric: bool,
-    e0: float,
-    de: float,
-    r0: float,
-    dr: float,
-    table: np.ndarray,
+    flow: tuple,
     with_tangent: bool,
     scratch: np.ndarray,
     dtau: np.ndarray,
@@ -355,7 +345,7 @@ def _element_state(
         for k in range(5):
             fbar[q, k] = alpha * f[k] if k < scaled else f[k]
         dgamma[q] = hencky_return_map(
-            fbar[q], fbar_n[q], be_n[q], ep_n[q], dt, bulk, shear, e0, de, r0, dr, table, tau[q], be[q],
+            fbar[q], fbar_n[q], be_n[q], ep_n[q], dt, moduli, flow, tau[q], be[q],
             with_tangent, dtau[q], work,
         )
         # Virtual work ∫ σ(F̄) : ∇_x δu dv on the current configuration, dv = J dV, σ(F̄) = τ̄ / J̄.
@@ -413,36 +403,29 @@ def _element_state(
 def element_forces_tangents(
     elements: np.ndarray,
     u: np.ndarray,
-    dndx: np.ndarray,
-    shape: np.ndarray,
-    radius: np.ndarray,
-    weight: np.ndarray,
-    fbar_n: np.ndarray,
-    be_n: np.ndarray,
-    ep_n: np.ndarray,
+    reference: tuple,
+    committed: tuple,
     dt: float,
-    bulk: float,
-    shear: float,
+    moduli: tuple,
     axisymmetric: bool,
-    e0: float,
-    de: float,
-    r0: float,
-    dr: float,
-    table: np.ndarray,
+    flow: tuple,
     with_tangent: bool,
     force: np.ndarray,
     tangent: np.ndarray,
-    fbar: np.ndarray,
-    tau: np.ndarray,
-    be: np.ndarray,
-    dgamma: np.ndarray,
-    j_centre: np.ndarray,
+    trial: tuple,
 ) -> bool:
     """Element internal forces (m, 8), consistent tangents (m, 8, 8) and trial Gauss-point states.
 
+    :param reference: per-element reference geometry (dndx (m, 5, 4, 2), shape (5, 4), radius (m, 5),
+        weight (m, 4)) from ``forgerl.fe.solver.reference_geometry``.
+    :param committed: Gauss-point state at t_n: F̄ (m, 4, 5), b_e (m, 4, 4), ε̄p (m, 4).
+    :param trial: outputs at t_{n+1}: F̄ (m, 4, 5), τ (m, 4, 4), b_e (m, 4, 4), Δγ (m, 4), J̄ (m,).
     Returns False when some element has no finite state (inverted element or a non-positive stretch), so
     the caller can cut the step back.
     """
+    dndx, shape, radius, weight = reference
+    fbar_n, be_n, ep_n = committed
+    fbar, tau, be, dgamma, j_centre = trial
     m = elements.shape[0]
     ue = np.empty((4, 2))
     scratch = np.empty((5, 5))
@@ -456,8 +439,8 @@ def element_forces_tangents(
             ue[a, 0] = u[2 * elements[e, a]]
             ue[a, 1] = u[2 * elements[e, a] + 1]
         j_centre[e] = _element_state(
-            ue, dndx[e], shape, radius[e], weight[e], fbar_n[e], be_n[e], ep_n[e], dt, bulk, shear,
-            axisymmetric, e0, de, r0, dr, table, with_tangent, scratch, dtau, dfdu, djdu, work,
+            ue, dndx[e], shape, radius[e], weight[e], fbar_n[e], be_n[e], ep_n[e], dt, moduli,
+            axisymmetric, flow, with_tangent, scratch, dtau, dfdu, djdu, work,
             force[e], tangent[e], fbar[e], tau[e], be[e], dgamma[e],
         )
         if not (np.all(np.isfinite(force[e])) and j_centre[e] > 0.0):

@@ -3,7 +3,7 @@ its intervals (CSV), its figures (JSON) and its pictures.
 
 Velocity programs choose the die velocity (mm/s, per die) of the next 1 s control interval from the last
 measurement. They are schedules a press runs open loop, so they set v directly, without the controllers'
-press limit on |Δv| (``forgerl.episode.next_velocity``):
+press limit on |Δv| (``forgerl.episode.limited_change``):
 
 - ``constant-velocity``: v fixed (default: the geometry's initial velocity, 0.0013 1/s on the initial height);
 - ``constant-rate``: global true strain rate ε̇ = 0.0013 1/s (SPEC §7's 615 s reference) on the height at
@@ -170,11 +170,16 @@ def write_interval_csv(simulation: Simulation, path: Path) -> Path:
     moved over ``path``, so a reader never sees a half-written file. Returns ``path``."""
     path.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.NamedTemporaryFile("w", newline="", dir=path.parent, prefix=f".{path.name}.", delete=False) as f:
-        writer = csv.writer(f)
-        writer.writerow(CSV_COLUMNS)
-        for m in simulation.intervals:
-            writer.writerow([m.time_s, m.displacement_mm, m.die_velocity_mm_s, m.force_n, m.element_stress_mpa,
-                             m.info.get("plastic_strain", math.nan), m.info.get("plastic_strain_rate_per_s", math.nan)])
+        try:
+            writer = csv.writer(f)
+            writer.writerow(CSV_COLUMNS)
+            for m in simulation.intervals:
+                writer.writerow([m.time_s, m.displacement_mm, m.die_velocity_mm_s, m.force_n, m.element_stress_mpa,
+                                 m.info.get("plastic_strain", math.nan),
+                                 m.info.get("plastic_strain_rate_per_s", math.nan)])
+        except BaseException:
+            Path(f.name).unlink()
+            raise
     os.replace(f.name, path)
     return path
 

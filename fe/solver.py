@@ -2,13 +2,16 @@
 
 The element physics lives in ``forgerl.fe.kernels`` (Numba); this module does the bookkeeping around it:
 reference geometry, the sparse pattern (computed once per mesh, scattered into ``.data``), boundary
-conditions, the Newton loop, automatic step cut-back and the committed state.
+conditions, the Newton loop (die-travel predictor, line search), automatic step cut-back and the committed
+state.
 
 Boundary conditions: u_x = 0 on the axis / mid-length plane, u_z = 0 on the mid-height plane, and a rigid
 flat top die at height ``die_z = top − d`` acting on every surface node through penalty contact with
 regularised Coulomb friction (see ``kernels.contact_forces``). The penalty stiffness per node is
 ``contact_penalty × E × L`` with L = 2π·(part radius) (axisymmetric) or 1 mm (plane strain): about 1e3
-times the stiffness of an element, so the penetration is ~1e-7 mm at the forces of this problem.
+times the stiffness of an element in both cases (a plane-strain element per mm of depth is ~E × 1 mm stiff
+whatever its size), so the penetration is ~1e-7 mm on the cylinder and at most 2.4e-4 mm on the bone (at
+the end-of-stroke force); times the force–stroke slope that is ≤ 3e-4 of the force.
 """
 
 from __future__ import annotations
@@ -279,11 +282,10 @@ class Solver:
         st, st_ = self.state, self.settings
         m = self.mesh.n_elements
         trial = (np.empty((m, 4, 5)), np.empty((m, 4, 4)), np.empty((m, 4, 4)), np.empty((m, 4)), np.empty(m))
-        e0, de, r0, dr, table = self.table_args
         ok = kernels.element_forces_tangents(
-            self.mesh.elements, u, self.dndx, self.shape, self.radius, self.weight,
-            st.fbar, st.be, st.plastic_strain, dt, st_.bulk_mpa, st_.shear_mpa, self.mesh.axisymmetric,
-            e0, de, r0, dr, table, with_tangent, self._force, self._tangent, *trial,
+            self.mesh.elements, u, (self.dndx, self.shape, self.radius, self.weight),
+            (st.fbar, st.be, st.plastic_strain), dt, (st_.bulk_mpa, st_.shear_mpa), self.mesh.axisymmetric,
+            self.table_args, with_tangent, self._force, self._tangent, trial,
         )
         normal, tangential, ctangent = self._contact
         sn = self.mesh.surface_nodes

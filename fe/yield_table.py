@@ -54,9 +54,8 @@ class YieldTable:
         """Bilinear yield stress (MPa) at ε̄p and ε̄̇p (1/s), edge values held outside the grids."""
         from forgerl.fe.kernels import yield_stress
 
-        e0, de, r0, dr, table = self.kernel_args()
         log_rate = math.log10(max(rate_per_s, 1e-300))
-        return float(yield_stress(plastic_strain, log_rate, e0, de, r0, dr, table)[0])
+        return float(yield_stress(plastic_strain, log_rate, self.kernel_args())[0])
 
 
 FLOW_CURVE_POINTS = 401

@@ -40,8 +40,19 @@ class Command:
     summary: Callable[[Figures], str] | None = None
 
 
+def positive_int(text: str) -> int:
+    """argparse type: an integer > 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"{value} is not allowed; it must be > 0")
+    return value
+
+
 # Each stage lists its subcommands in a module-level COMMANDS; the CLI only collects them.
-COMMAND_MODULES = ("forgerl.fe.commands", "forgerl.dataset.commands", "forgerl.rl.commands")
+COMMAND_MODULES = ("forgerl.fe.commands", "forgerl.dataset.commands", "forgerl.rl.commands", "forgerl.benchmarks")
 
 
 class _Parser(argparse.ArgumentParser):

@@ -31,8 +31,11 @@ if TYPE_CHECKING:
 BACKENDS = ("fe", "homogeneous")
 """Process back-ends by name: the implicit FE (``FEProcess``) and the analytic ``HomogeneousProcess``."""
 
-SURFACE_STRAIN_MAX = {"cylinder": 0.8, "bone": 1.6}
-"""Upper strain (true strain) of the surface drawn for each geometry (SPEC §1: 0.8 cylinder, 1.6 bone)."""
+SURFACE_STRAIN_MAX = {"cylinder": 1.6, "bone": 1.6}
+"""Upper strain (true strain) of the surface drawn for each geometry. Local plastic strains exceed the global
+one: at the cylinder's 0.8 global strain the centre element reaches ε̄p ≈ 1.0 and the die-edge corner ≈ 1.6,
+so both tables reach 1.6, where the material model is defined (SPEC §1); beyond it the solver holds the
+last value."""
 
 MAX_EPISODE_STEPS = {"cylinder": 2000, "bone": 4000}
 """Step limit per episode: ≈ 3× the constant-0.0013-1/s time to the stroke (615 s cylinder, 1222 s bone),

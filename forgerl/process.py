@@ -75,7 +75,9 @@ BONE = Geometry(
     initial_velocity_mm_s=0.0286,
     max_velocity_change_mm_s=5e-3,
     final_strain=1.588,
-    force_scale_n=2.0e6,
+    # The FE plane-strain section with μ = 0.1 ends near 37 MN (the friction hill of a strip 57× longer
+    # than high); the frictionless homogeneous stand-in near 1.1 MN.
+    force_scale_n=4.0e7,
     velocity_scale_mm_s=0.25,
 )
 GEOMETRIES: Mapping[str, Geometry] = {g.name: g for g in (CYLINDER, BONE)}

@@ -70,16 +70,27 @@ def _run(args: argparse.Namespace) -> dict[str, Any]:
     return figures
 
 
+def _number(value: float | None, digits: int) -> str:
+    return "—" if value is None else f"{value:.{digits}f}"
+
+
 def _summary(figures: dict[str, Any]) -> str:
     tag = " [privileged best-case reference]" if figures["privileged"] else ""
     lines = [f"{figures['geometry']} / {figures['controller']}{tag} on {figures['backend']}"]
     for row in figures["per_surface"]:
         lines.append(
-            f"  λ={row['global_scale']:.4f}  {row['status']:<17} time={row['processing_time_s']}  "
-            f"±2={row['share_within_2_mpa']}  ±5={row['share_within_5_mpa']}  max σ={row['max_stress_mpa']}  "
-            f"reward={row['episode_reward']:.0f}  TV(v)={row['velocity_total_variation_mm_s']:.4f}"
+            f"  λ={row['global_scale']:.4f}  {row['status']:<10} time={_number(row['processing_time_s'], 1)} s  "
+            f"|Δσ|≤2: {_number(row['share_within_2_mpa'], 2)}  ≤5: {_number(row['share_within_5_mpa'], 2)}  "
+            f"max σ={_number(row['max_stress_mpa'], 1)} MPa  reward={row['episode_reward']:.0f}  "
+            f"TV(v)={row['velocity_total_variation_mm_s']:.4f} mm/s"
         )
-    lines.append(f"  overall: {json.dumps(figures['overall'])}")
+    overall = figures["overall"]
+    lines.append(
+        f"  overall: time {_number(overall['processing_time_mean_s'], 1)} s (mean), "
+        f"|Δσ|≤2: {_number(overall['share_within_2_mpa'], 3)}, ≤5: {_number(overall['share_within_5_mpa'], 3)}, "
+        f"max σ {_number(overall['max_stress_mpa'], 1)} MPa, spread {_number(overall['stress_spread_mpa'], 1)} MPa, "
+        f"reward {overall['episode_reward_mean']:.1f} (mean)"
+    )
     return "\n".join(lines)
 
 

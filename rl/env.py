@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
@@ -31,7 +30,7 @@ class CompressionEnv(gym.Env[np.ndarray, np.ndarray]):
     ## Observation Space
 
     `Box(-1, 10, (3,), float32)`: (F, v, d) scaled to ≈ 0 … 1 by `forgerl.process.scaled_observation`:
-    die force over `force_scale_n` (5 kN cylinder, 2 MN bone), die velocity over `velocity_scale_mm_s`
+    die force over `force_scale_n` (5 kN cylinder, 40 MN bone), die velocity over `velocity_scale_mm_s`
     (0.05 / 0.25 mm/s), die displacement over the stroke. The bounds are a generous envelope (a velocity
     one press limit below 0 ends the episode; the stroke caps d at 1), not a normalisation. The element
     stress is not observed (no press measures it); it is in `info`.
@@ -81,13 +80,7 @@ class CompressionEnv(gym.Env[np.ndarray, np.ndarray]):
         self, geometry: str | Geometry, backend: str = "fe", mesh: str | None = None, process: Process | None = None
     ) -> None:
         self.geometry = geometry_by_name(geometry) if isinstance(geometry, str) else geometry
-        if process is None:
-            # A new press per episode: an episode must not depend on the ones before it (the FE solver
-            # keeps a factorisation across resets, which moves results by ~1e-10); building one takes ~10 ms.
-            self._new_process: Callable[[], Process] = lambda: make_process(self.geometry, backend, mesh)
-        else:
-            self._new_process = lambda: process
-        self.process = self._new_process()
+        self.process = process if process is not None else make_process(self.geometry, backend, mesh)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self.observation_space = gym.spaces.Box(-1.0, 10.0, shape=(3,), dtype=np.float32)
         self._measurement: Measurement | None = None
@@ -119,7 +112,6 @@ class CompressionEnv(gym.Env[np.ndarray, np.ndarray]):
         surface_seed = int(self.np_random.integers(2**31 - 1))
         surface = draw_surface(self.geometry, surface_seed, scale)
         self._surface_info = {"global_scale": float(surface.global_scale), "surface_seed": surface_seed}
-        self.process = self._new_process()
         self._measurement = self.process.reset(surface)
         return self._observe(self._measurement)
 

@@ -64,7 +64,7 @@ def test_pids_hold_61_mpa_on_the_cylinder(name):
         m = episode_metrics(t)
         assert m["status"] == "done"
         assert m["share_within_5_mpa"] == 1.0
-        assert m["max_stress_mpa"] < 64.0
+        assert m["max_stress_mpa"] < GOAL_STRESS_MPA + 5.0  # the +1 band, never the −30 zone
         # Once in the band (the press limit on |Δv| makes a soft surface take a while), it stays there.
         sigma = t.arrays()["sigma"][plastic_mask(t)]
         settled = sigma[np.argmax(np.abs(sigma - GOAL_STRESS_MPA) <= 2.0) :]

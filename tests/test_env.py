@@ -130,3 +130,19 @@ def test_unknown_reset_option_is_refused():
     env = CompressionEnv("cylinder", backend="homogeneous")
     with pytest.raises(InputError, match="unknown reset options \\['scale'\\]"):
         env.reset(seed=0, options={"scale": 1.2})
+
+
+def test_fe_episodes_do_not_depend_on_the_episodes_before_them():
+    """One FE press serves every episode: a seed replays bit for bit after other episodes ran."""
+    env = gym.make("forgerl/CylinderCompression-v0", backend="fe", mesh="3x4")
+
+    def episode(seed):
+        obs, _ = env.reset(seed=seed)
+        record = [obs]
+        for action in (1.0, 1.0, -0.5, 0.3):
+            record.append(env.step(np.array([action], np.float32))[0])
+        return np.array(record)
+
+    first = episode(3)
+    episode(8)
+    assert np.array_equal(episode(3), first)

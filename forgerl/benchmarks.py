@@ -1,0 +1,51 @@
+"""``forgerl bench``: the speed benchmarks of the stages, one target each (commands, not timed tests)."""
+
+from __future__ import annotations
+
+import argparse
+
+from forgerl.cli import Command, Figures, positive_int
+from forgerl.errors import InputError
+from forgerl.process import GEOMETRIES, geometry_by_name
+
+TARGETS = ("fe", "dataset")
+
+
+def _configure(p: argparse.ArgumentParser) -> None:
+    p.add_argument("target", choices=TARGETS, help="fe: full FE episodes of the fixed profile on one core; "
+                   "dataset: rollouts per hour with 1 and --workers workers")
+    p.add_argument("--geometry", default="cylinder", help=f"one of: {', '.join(GEOMETRIES)} (default cylinder)")
+    p.add_argument("--repeats", type=positive_int, default=3, help="fe: timed episodes; the median is reported (3)")
+    p.add_argument("--episodes", type=positive_int, default=12, help="dataset: rollouts per run (12)")
+    p.add_argument("--workers", type=positive_int, default=2, help="dataset: workers of the parallel run (2)")
+    p.add_argument("--mesh", metavar="NRxNZ", help="FE mesh (default: 20x32 cylinder, 96x16 bone)")
+
+
+def _run(args: argparse.Namespace) -> Figures:
+    geometry = geometry_by_name(args.geometry)
+    if args.target == "fe":
+        from forgerl.fe.bench import bench_fe
+
+        return bench_fe(geometry, args.mesh, args.repeats, args.seed)
+    from forgerl.dataset.bench import bench_dataset
+    from forgerl.dataset.engine import check_workers
+
+    check_workers(args.workers)
+    if args.workers < 2:
+        raise InputError(f"--workers {args.workers} is not allowed for the comparison with 1 worker; it must be ≥ 2")
+    return bench_dataset(geometry.name, args.episodes, args.workers, args.mesh, args.seed)
+
+
+def _summary(figures: Figures) -> str:
+    if "speed_up" in figures:
+        single, parallel = figures["rollouts_per_hour"]
+        return (f"{figures['geometry']}: {single:.0f} rollouts/h with 1 worker, {parallel:.0f} with "
+                f"{figures['workers'][1]}: ×{figures['speed_up']:.2f}")
+    return (f"{figures['geometry']} {figures['mesh']}: median {figures['wall_time_s_median']:.2f} s per episode, "
+            f"{figures['increments_per_s']:.0f} increments/s")
+
+
+COMMANDS: list[Command] = [
+    Command("bench", "speed benchmarks: FE episodes on one core, or dataset rollouts per hour", _configure, _run,
+            _summary),
+]
