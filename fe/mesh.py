@@ -79,9 +79,12 @@ def cylinder_mesh(
 ) -> Mesh:
     """Quarter axisymmetric cylinder (r 0 … radius, z 0 … half height), uniform NR × NZ quads.
 
-    The group ``"chosen"`` holds the one element at the specimen centre (r = 0, z = 0), where the
-    equivalent plastic strain is largest under friction (the dead zones under the dies push the
-    deformation to the centre); see the FE Process for how it is measured.
+    The group ``"chosen"`` holds the one element at the specimen centre (r = 0, z = 0): the dead zones under
+    the dies push the deformation to the centre, so it has the largest equivalent plastic strain and strain
+    rate of the bulk (ε̄p ≈ 1.0 at 0.8 global strain), hence the highest flow stress, where the paper chose
+    its element. Only the die-edge corner, where the free surface folds onto the die, strains more
+    (≈ 1.2); its stress is set by the contact corner, not by the material, so it is not a measurement
+    point. ``FESettings.chosen_element`` (``--element``) picks another.
     """
     nr, nz = parse_mesh_size(size) if isinstance(size, str) else size
     if nr < 1 or nz < 1:
