@@ -58,7 +58,7 @@ def _configure_surface_stats(p: argparse.ArgumentParser) -> None:
 def _run_surface_stats(args: argparse.Namespace) -> Figures:
     from forgerl.fe.surface_stats import surface_statistics
 
-    stats = surface_statistics(args.n, args.seed)
+    stats = surface_statistics(args.n, args.seed, progress=not args.json)
     figures = stats.figures()
     if args.plot:
         from forgerl.fe.plots import plot_peak_histograms
