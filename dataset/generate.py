@@ -82,9 +82,8 @@ class RolloutTask:
 
 
 def _process(config: DatasetConfig) -> Process:
-    """A new Process per rollout, so that a rollout does not depend on the ones run before it in the same
-    worker (the FE solver keeps a factorisation across resets, which moves results by ~1e-10); building
-    one takes ~10 ms, nothing next to a rollout."""
+    """A new Process per rollout: a rollout is then a function of its task alone, whatever ran before it in
+    the same worker, by construction; building one takes 10–50 ms, nothing next to a rollout."""
     return make_process(geometry_by_name(config.geometry), config.backend, config.mesh)
 
 
