@@ -12,6 +12,7 @@ from os import PathLike
 import numpy as np
 from matplotlib.collections import PolyCollection
 from matplotlib.figure import Figure
+from matplotlib.ticker import FuncFormatter
 from mpl_toolkits.axes_grid1 import make_axes_locatable
 
 from forgerl.fe.mesh import Mesh
@@ -68,6 +69,15 @@ def plot_deformed_mesh(
         values = np.concatenate([values, values])
         marked_quads = np.concatenate([marked_quads, mirrored[marked]])
 
+    # A part pressed flat (the bone's section ends ≈ 57× longer than high) is a line at true scale:
+    # draw z stretched by a round factor until the part is at least 1:12, and say so on the axis.
+    true_aspect = np.ptp(quads[..., 1]) / max(float(np.ptp(quads[..., 0])), 1e-12)
+    exaggeration = next((f for f in (1, 2, 5, 10, 20, 50) if true_aspect * f >= 1.0 / 12.0), 50)
+    quads = quads * np.array([1.0, exaggeration])
+    marked_quads = marked_quads * np.array([1.0, exaggeration])
+    if die_height_mm is not None:
+        die_height_mm *= exaggeration
+
     x_min, x_max = float(quads[..., 0].min()), float(quads[..., 0].max())
     z_min, z_max = float(quads[..., 1].min()), float(quads[..., 1].max())
     width, height = x_max - x_min, z_max - z_min
@@ -116,7 +126,11 @@ def plot_deformed_mesh(
     ax.set_ylim(z_min - z_pad, z_max + 2.0 * z_pad)
     ax.set_aspect("equal")
     ax.set_xlabel("r (mm)" if mesh.axisymmetric else "x (mm)")
-    ax.set_ylabel("z (mm)")
+    if exaggeration == 1:
+        ax.set_ylabel("z (mm)")
+    else:
+        ax.set_ylabel(f"z (mm, drawn ×{exaggeration})")
+        ax.yaxis.set_major_formatter(FuncFormatter(lambda z, _: f"{z / exaggeration:g}"))
     if title:
         ax.set_title(title)
     # An axes appended to the equal-aspect axes keeps the colour bar exactly as long as the part's picture:
