@@ -16,10 +16,10 @@ volume conservation makes its footprint A_b·h_b/h. The die force is Σ σ·A ov
   reaches ≈ 37 MN). The measured stress is the larger of the
   two group stresses, as SPEC §4 defines σ for the bone; a group not yet in contact reports 0 MPa.
 
-Interval rule (SPEC §5, the same as the FE): substeps of ``fe_step_length`` (the last one shortened to end
-the interval, or cut where the stroke is reached), σ and F averaged over the substeps weighted by their
-length, v and d reported at the end. FE-only counters: ``fe_increments`` is the number of substeps and
-``newton_iterations`` and ``cutbacks`` are 0 (nothing is solved).
+Interval rule (SPEC §5, ``forgerl.process.interval_step_ends`` as in the FE): substeps of ``fe_step_length``
+(the last one shortened to end the interval, or cut where the stroke is reached), σ and F averaged over the
+substeps weighted by their length, v and d reported at the end. FE-only counters: ``fe_increments`` is the
+number of substeps and ``newton_iterations`` and ``cutbacks`` are 0 (nothing is solved).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from forgerl.process import CONTROL_INTERVAL_S, Geometry, Measurement, fe_step_length
+from forgerl.process import Geometry, Measurement, interval_step_ends
 
 if TYPE_CHECKING:
     from forgerl.fe.surface import FlowStressSurface
@@ -137,13 +137,7 @@ class HomogeneousProcess:
         if self._at_stroke():
             raise RuntimeError("the episode is done: the stroke has been reached")
         v = die_velocity_mm_s
-        ts = fe_step_length(v, g.initial_velocity_mm_s)
-        ends = np.minimum(np.arange(1, math.ceil(CONTROL_INTERVAL_S / ts - 1e-9) + 1) * ts, CONTROL_INTERVAL_S)
-        reaches_stroke = self._displacement_mm + v * CONTROL_INTERVAL_S >= g.stroke_mm
-        if reaches_stroke:
-            # The FE stops at the stroke: cut the interval where it is reached.
-            t_stroke = (g.stroke_mm - self._displacement_mm) / v
-            ends = np.append(ends[ends < t_stroke], t_stroke)
+        ends, reaches_stroke = interval_step_ends(g, self._displacement_mm, v)
         weights = np.diff(ends, prepend=0.0)
         displacement = self._displacement_mm + v * ends
         if reaches_stroke:

@@ -1,9 +1,10 @@
 """The implicit FE solver as a Process (SPEC §5): one 1 s control interval per ``step``.
 
-Interval rule (the same as ``forgerl.fe.homogeneous``): FE steps of ``fe_step_length`` (paper Eq. 19), the
-last one shortened to end the interval or cut where the stroke is reached; σ and F averaged over the
-interval's FE steps weighted by their length; v and d reported at the end. An FE step that does not converge
-is halved (``SolverSettings.max_cutbacks`` times) before ``FESolverError`` ends the episode.
+Interval rule (``forgerl.process.interval_step_ends``, shared with the homogeneous process): FE steps of
+``fe_step_length`` (paper Eq. 19), the last one shortened to end the interval or cut where the stroke is
+reached; σ and F averaged over the interval's FE steps weighted by their length; v and d reported at the end.
+An FE step that does not converge is halved (``SolverSettings.max_cutbacks`` times) before ``FESolverError``
+ends the episode.
 
 Full-part scaling (``force_n`` is the force of the full part on one die):
 
@@ -31,7 +32,7 @@ from forgerl.fe.homogeneous import BONE_DEPTH_MM
 from forgerl.fe.mesh import DEFAULT_CYLINDER_MESH, Mesh, cylinder_mesh, parse_mesh_size
 from forgerl.fe.solver import Solver, SolverSettings, SolverState
 from forgerl.fe.yield_table import YieldTable
-from forgerl.process import CONTROL_INTERVAL_S, Geometry, Measurement, fe_step_length
+from forgerl.process import Geometry, Measurement, interval_step_ends
 
 if TYPE_CHECKING:
     from forgerl.fe.surface import FlowStressSurface
@@ -156,13 +157,7 @@ class FEProcess:
             raise RuntimeError("reset() must be called before step()")
         if self._done:
             raise RuntimeError("the episode is done: the stroke has been reached")
-        g = self.geometry
-        ts = fe_step_length(v, g.initial_velocity_mm_s)
-        ends = np.minimum(np.arange(1, math.ceil(CONTROL_INTERVAL_S / ts - 1e-9) + 1) * ts, CONTROL_INTERVAL_S)
-        d0 = self.solver.state.die_displacement_mm
-        t_stroke = (g.stroke_mm - d0) / v
-        if t_stroke <= CONTROL_INTERVAL_S:
-            ends = np.append(ends[ends < t_stroke - 1e-9 * ts], t_stroke)
+        ends, reaches_stroke = interval_step_ends(self.geometry, self.solver.state.die_displacement_mm, v)
         lengths = np.diff(ends, prepend=0.0)
         force = np.zeros(lengths.size)
         group_stress = {name: np.zeros(lengths.size) for name in self.groups}
@@ -176,9 +171,9 @@ class FEProcess:
             stress = self.solver.element_stress()
             for name, ids in self.groups.items():
                 group_stress[name][k] = stress[ids].mean()
-        if t_stroke <= CONTROL_INTERVAL_S:
+        if reaches_stroke:
             # Land exactly on the stroke whatever the round-off of the summed increments.
-            self.solver.state.die_displacement_mm = g.stroke_mm
+            self.solver.state.die_displacement_mm = self.geometry.stroke_mm
             self._done = True
         self._velocity = v
         weights = lengths / lengths.sum()

@@ -17,6 +17,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol
 
+import numpy as np
+
 if TYPE_CHECKING:
     from forgerl.fe.surface import FlowStressSurface
 
@@ -136,6 +138,21 @@ def fe_step_length(die_velocity_mm_s: float, initial_velocity_mm_s: float) -> fl
         return CONTROL_INTERVAL_S * initial_velocity_mm_s / die_velocity_mm_s
     return CONTROL_INTERVAL_S
 
+
+
+def interval_step_ends(geometry: Geometry, displacement_mm: float, die_velocity_mm_s: float) -> tuple[np.ndarray, bool]:
+    """End times (s, from the interval's start) of the FE steps of one control interval, and whether it reaches
+    the stroke.
+
+    Steps of ``fe_step_length`` (Eq. 19), the last one shortened to end the interval; an interval that reaches
+    the stroke is cut where it does (a step ending within 1e-9 step lengths before that is merged into the last).
+    """
+    ts = fe_step_length(die_velocity_mm_s, geometry.initial_velocity_mm_s)
+    ends = np.minimum(np.arange(1, math.ceil(CONTROL_INTERVAL_S / ts - 1e-9) + 1) * ts, CONTROL_INTERVAL_S)
+    t_stroke = (geometry.stroke_mm - displacement_mm) / die_velocity_mm_s
+    if t_stroke > CONTROL_INTERVAL_S:
+        return ends, False
+    return np.append(ends[ends < t_stroke - 1e-9 * ts], t_stroke), True
 
 NEGATIVE_VELOCITY_REWARD = -1000.0
 
