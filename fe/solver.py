@@ -1,7 +1,7 @@
 """Implicit quasi-static finite-strain solver: Newton–Raphson on the F-bar quad mesh with rigid-die contact.
 
 The element physics lives in ``forgerl.fe.kernels`` (Numba); this module does the bookkeeping around it:
-reference geometry, the sparse pattern (computed once per mesh, scattered into ``.data``), boundary
+reference geometry, the sparse pattern (computed once per mesh, assembled into band storage), boundary
 conditions, the Newton loop (die-travel predictor, line search), automatic step cut-back and the committed
 state.
 
@@ -175,8 +175,6 @@ class SparsePattern:
         cols = np.concatenate([np.tile(edofs, (1, 8)).ravel(), np.tile(sdofs, (1, 2)).ravel()])
         keys, self.inverse = np.unique(cols * n + rows, return_inverse=True)
         self.n = n
-        self.indices = (keys % n).astype(np.int32)
-        self.indptr = np.searchsorted(keys // n, np.arange(n + 1)).astype(np.int32)
         row_u, col_u = keys % n, keys // n
         self.zero = fixed[row_u] | fixed[col_u]
         self.unit = np.flatnonzero(self.zero & (row_u == col_u))
@@ -198,17 +196,12 @@ class SparsePattern:
         return rcm if np.abs(position[rows] - position[cols]).max() < np.abs(rows - cols).max() else natural
 
     def values(self, element_tangents: np.ndarray, contact_tangents: np.ndarray) -> np.ndarray:
-        """Assembled matrix entries in the CSC order of ``indices``/``indptr``."""
+        """Assembled matrix entries, one per distinct (row, column) of the pattern, column-major."""
         values = np.concatenate([element_tangents.ravel(), contact_tangents.ravel()])
-        data = np.bincount(self.inverse, weights=values, minlength=self.indices.size)
+        data = np.bincount(self.inverse, weights=values, minlength=self.zero.size)
         data[self.zero] = 0.0
         data[self.unit] = 1.0
         return data
-
-    def matrix(self, element_tangents: np.ndarray, contact_tangents: np.ndarray) -> sp.csc_matrix:
-        """The assembled global tangent as a SciPy matrix (for checks and diagnostics)."""
-        data = self.values(element_tangents, contact_tangents)
-        return sp.csc_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
 
     def solve(self, element_tangents: np.ndarray, contact_tangents: np.ndarray, rhs: np.ndarray) -> np.ndarray | None:
         """Solution of K x = rhs by banded LU with partial pivoting; None when K is singular."""
@@ -278,14 +271,16 @@ class Solver:
         )
 
     # -- one increment -------------------------------------------------------------------------------------
-    def _evaluate(self, u: np.ndarray, dt: float, die_z: float, slip_scale: float, with_tangent: bool):
+    def _evaluate(self, u: np.ndarray, dt: float, die_z: float, slip_scale: float):
+        """Residual (N) at u with the element and contact tangents (the analytic tangent costs ~1.6 force
+        evaluations, and Newton needs it at every accepted point)."""
         st, st_ = self.state, self.settings
         m = self.mesh.n_elements
         trial = (np.empty((m, 4, 5)), np.empty((m, 4, 4)), np.empty((m, 4, 4)), np.empty((m, 4)), np.empty(m))
         ok = kernels.element_forces_tangents(
             self.mesh.elements, u, (self.dndx, self.shape, self.radius, self.weight),
             (st.fbar, st.be, st.plastic_strain), dt, (st_.bulk_mpa, st_.shear_mpa), self.mesh.axisymmetric,
-            self.table_args, with_tangent, self._force, self._tangent, trial,
+            self.table_args, True, self._force, self._tangent, trial,
         )
         normal, tangential, ctangent = self._contact
         sn = self.mesh.surface_nodes
@@ -302,8 +297,7 @@ class Solver:
     def _newton(self, dt: float, die_z: float, u: np.ndarray, slip_scale: float) -> tuple[bool, list[float], tuple]:
         """Newton iterations from the predictor u (modified in place); returns (converged, residuals, trial)."""
         history: list[float] = []
-        # The analytic tangent costs ~1.6 force evaluations: always take it with the residual.
-        ok, residual, trial = self._evaluate(u, dt, die_z, slip_scale, with_tangent=True)
+        ok, residual, trial = self._evaluate(u, dt, die_z, slip_scale)
         while True:
             norm = float(np.linalg.norm(residual))
             history.append(norm)
@@ -339,7 +333,7 @@ class Solver:
         alpha = 1.0
         for _ in range(LINE_SEARCH_HALVINGS + 1):
             u[:] = start + alpha * du
-            ok, residual, trial = self._evaluate(u, dt, die_z, slip_scale, with_tangent=True)
+            ok, residual, trial = self._evaluate(u, dt, die_z, slip_scale)
             trial_norm = float(np.linalg.norm(residual))
             if ok and math.isfinite(trial_norm) and trial_norm <= (1.0 - ARMIJO_SLOPE * alpha) * norm:
                 break
