@@ -121,7 +121,7 @@ def run_rollout(task: RolloutTask) -> dict[str, Any]:
         trajectory = run_episode(process, build_controller(plan), surface)
         intervals = interval_rows(task.rollout_id, trajectory)
         status, reason = trajectory.status, trajectory.reason
-        reward_sum = float(sum(trajectory.rewards))
+        reward_sum = trajectory.episode_reward
         if status == "done":
             processing_time = trajectory.measurements[-1].time_s
     except Exception as error:  # noqa: BLE001 - one broken rollout must not stop a long run

@@ -226,8 +226,8 @@ def tune_pid(
     for kp, ki, kd in itertools.product(grid["kp"], grid["ki"], grid["kd"]):
         gains = PIDGains(kp, ki, kd)
         runs = [run_episode(process, PID(gains, stress), s) for s in surfaces]
-        reward = sum(sum(t.rewards) for t in runs) / len(runs)
-        variation = sum(sum(abs(dv) for dv in t.velocity_changes) for t in runs) / len(runs)
+        reward = sum(t.episode_reward for t in runs) / len(runs)
+        variation = sum(t.velocity_total_variation_mm_s for t in runs) / len(runs)
         ranked.append((gains, reward, variation))
     ranked.sort(key=lambda row: (-row[1], row[2]))
     return ranked

@@ -167,6 +167,16 @@ class Trajectory:
     status: str = "truncated"
     reason: str = ""
 
+    @property
+    def episode_reward(self) -> float:
+        """Sum of the interval rewards, a failure's penalty included."""
+        return float(sum(self.rewards))
+
+    @property
+    def velocity_total_variation_mm_s(self) -> float:
+        """Σ|Δv| over the applied velocity changes (mm/s): the press-wear figure."""
+        return float(np.abs(self.velocity_changes).sum())
+
     def arrays(self) -> dict[str, np.ndarray]:
         """Per-interval arrays (one entry per interval run): ``t`` (s, end), ``dt`` (s), ``d`` (mm, end),
         ``v`` (mm/s), ``dv`` (mm/s, applied), ``F`` (N, mean), ``sigma`` (MPa, mean), ``reward``."""

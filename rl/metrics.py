@@ -59,8 +59,8 @@ def episode_metrics(trajectory: Trajectory) -> dict[str, Any]:
         "share_within_5_mpa": _share(error <= 5.0),
         "stress_rmse_mpa": float(np.sqrt(np.mean(error**2))) if error.size else None,
         "max_stress_mpa": float(a["sigma"].max()) if a["sigma"].size else None,
-        "episode_reward": float(sum(trajectory.rewards)),
-        "velocity_total_variation_mm_s": float(np.abs(trajectory.velocity_changes).sum()),
+        "episode_reward": trajectory.episode_reward,
+        "velocity_total_variation_mm_s": trajectory.velocity_total_variation_mm_s,
     }
 
 
