@@ -56,8 +56,8 @@ def bench_fe(geometry: Geometry, mesh: str | None = None, repeats: int = 3, seed
     :param seed: seed of the surface's roughness (λ_global is fixed at ``BENCH_SCALE``).
     """
     from forgerl.episode import draw_surface
-    from forgerl.fe.process import FEProcess, FESettings
-    from forgerl.fe.simulate import FAILED, mesh_name, simulate, velocity_program
+    from forgerl.fe.process import FEProcess, FESettings, mesh_size
+    from forgerl.fe.simulate import FAILED, simulate, velocity_program
     from forgerl.fe.solver import FESolverError
 
     process = FEProcess(geometry, FESettings(mesh=mesh))
@@ -80,7 +80,7 @@ def bench_fe(geometry: Geometry, mesh: str | None = None, repeats: int = 3, seed
         "status": FAILED if failed else "done",
         "error": failed[0].error if failed else None,
         "geometry": geometry.name,
-        "mesh": mesh_name(geometry, mesh),
+        "mesh": mesh_size(geometry, mesh),
         "elements": process.mesh.n_elements,
         "global_scale": BENCH_SCALE,
         "seed": seed,

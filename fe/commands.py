@@ -158,8 +158,8 @@ def _fe_settings(args: argparse.Namespace) -> FESettings:
 
 def _run_simulate(args: argparse.Namespace) -> Figures:
     from forgerl.episode import draw_surface
-    from forgerl.fe.process import FEProcess
-    from forgerl.fe.simulate import mesh_name, plot_simulation, simulate, velocity_program, write_interval_csv
+    from forgerl.fe.process import FEProcess, mesh_size
+    from forgerl.fe.simulate import plot_simulation, simulate, velocity_program, write_interval_csv
 
     geometry = geometry_by_name(args.geometry)
     program = velocity_program(args.controller, geometry, args.velocity)
@@ -177,7 +177,7 @@ def _run_simulate(args: argparse.Namespace) -> Figures:
         "seed": args.seed,
         "global_scale": None if surface is None else surface.global_scale,
         "flow_curve": None if args.flow_curve is None else str(args.flow_curve),
-        "mesh": mesh_name(geometry, args.mesh),
+        "mesh": mesh_size(geometry, args.mesh),
         "friction": settings.solver.friction,
         "youngs_modulus_mpa": settings.solver.youngs_modulus_mpa,
         "poisson": settings.solver.poisson,

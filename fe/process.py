@@ -32,7 +32,7 @@ from forgerl.fe.homogeneous import BONE_DEPTH_MM
 from forgerl.fe.mesh import DEFAULT_CYLINDER_MESH, Mesh, cylinder_mesh, parse_mesh_size
 from forgerl.fe.solver import Solver, SolverSettings, SolverState
 from forgerl.fe.yield_table import YieldTable
-from forgerl.process import Geometry, Measurement, interval_step_ends
+from forgerl.process import Geometry, Measurement, check_die_velocity, interval_step_ends
 
 if TYPE_CHECKING:
     from forgerl.fe.surface import FlowStressSurface
@@ -71,14 +71,19 @@ class FESettings:
             raise InputError(f"bone depth {self.bone_depth_mm!r} mm must be > 0")
 
 
+def mesh_size(geometry: Geometry, mesh: str | None) -> str:
+    """The mesh size ``NRxNZ`` an FE run of this geometry uses: ``mesh``, or the geometry's default."""
+    return mesh or (DEFAULT_BONE_MESH if geometry.name == "bone" else DEFAULT_CYLINDER_MESH)
+
+
 def build_mesh(geometry: Geometry, mesh: str | None) -> Mesh:
-    """The geometry's mesh at this size (``NRxNZ``)."""
+    """The geometry's mesh at this size (``NRxNZ``; None: the default)."""
     if geometry.name == "cylinder":
-        return cylinder_mesh(mesh or DEFAULT_CYLINDER_MESH)
+        return cylinder_mesh(mesh_size(geometry, mesh))
     if geometry.name == "bone":
         from forgerl.fe.bone_mesh import bone_mesh
 
-        along, through = parse_mesh_size(mesh or DEFAULT_BONE_MESH)
+        along, through = parse_mesh_size(mesh_size(geometry, mesh))
         return bone_mesh(along, through)
     raise InputError(f"no FE model for geometry {geometry.name!r}; allowed: cylinder, bone")
 
@@ -151,8 +156,7 @@ class FEProcess:
             converged increment).
         """
         v = die_velocity_mm_s
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0.0):
-            raise InputError(f"die velocity {v!r} mm/s is not allowed; it must be a finite number > 0")
+        check_die_velocity(v)
         if not self._ready:
             raise RuntimeError("reset() must be called before step()")
         if self._done:

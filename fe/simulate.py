@@ -33,7 +33,14 @@ from tqdm import tqdm
 
 from forgerl.errors import InputError
 from forgerl.fe.solver import FESolverError
-from forgerl.process import CONTROL_INTERVAL_S, INITIAL_STRAIN_RATE, Geometry, Measurement, Process
+from forgerl.process import (
+    CONTROL_INTERVAL_S,
+    INITIAL_STRAIN_RATE,
+    Geometry,
+    Measurement,
+    Process,
+    check_die_velocity,
+)
 
 if TYPE_CHECKING:
     from forgerl.fe.process import FEProcess
@@ -53,14 +60,6 @@ die force (N, full part) and measured stress σ (MPa) averaged over it, and the 
 governing group's on the bone) equivalent plastic strain and its rate (1/s) at its end."""
 
 
-def mesh_name(geometry: Geometry, mesh: str | None) -> str:
-    """The mesh size ``NRxNZ`` an FE run of this geometry uses (``mesh`` or the geometry's default)."""
-    from forgerl.fe.mesh import DEFAULT_CYLINDER_MESH
-    from forgerl.fe.process import DEFAULT_BONE_MESH
-
-    return mesh or (DEFAULT_BONE_MESH if geometry.name == "bone" else DEFAULT_CYLINDER_MESH)
-
-
 def velocity_program(name: str, geometry: Geometry, velocity_mm_s: float | None = None) -> VelocityProgram:
     """The velocity program of this name (module docstring) for the geometry.
 
@@ -73,8 +72,7 @@ def velocity_program(name: str, geometry: Geometry, velocity_mm_s: float | None 
         raise InputError(f"a velocity ({velocity_mm_s!r} mm/s) only applies to constant-velocity, not to {name}")
     if name == "constant-velocity":
         v = geometry.initial_velocity_mm_s if velocity_mm_s is None else velocity_mm_s
-        if not (math.isfinite(v) and v > 0.0):
-            raise InputError(f"die velocity {v!r} mm/s is not allowed; it must be a finite number > 0")
+        check_die_velocity(v)
         return lambda m: v
     if name == "constant-rate":
         rate, dt = INITIAL_STRAIN_RATE, CONTROL_INTERVAL_S

@@ -19,6 +19,8 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
+from forgerl.errors import InputError
+
 if TYPE_CHECKING:
     from forgerl.fe.surface import FlowStressSurface
 
@@ -87,8 +89,6 @@ GEOMETRIES: Mapping[str, Geometry] = {g.name: g for g in (CYLINDER, BONE)}
 
 def geometry_by_name(name: str) -> Geometry:
     """Look a geometry up by name; raises InputError naming the allowed ones."""
-    from forgerl.errors import InputError
-
     try:
         return GEOMETRIES[name]
     except KeyError:
@@ -138,6 +138,13 @@ def fe_step_length(die_velocity_mm_s: float, initial_velocity_mm_s: float) -> fl
         return CONTROL_INTERVAL_S * initial_velocity_mm_s / die_velocity_mm_s
     return CONTROL_INTERVAL_S
 
+
+
+def check_die_velocity(die_velocity_mm_s: float) -> None:
+    """A die velocity (mm/s) a press can be driven at: a finite number > 0; InputError naming it otherwise."""
+    v = die_velocity_mm_s
+    if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0.0):
+        raise InputError(f"die velocity {v!r} mm/s is not allowed; it must be a finite number > 0")
 
 
 def interval_step_ends(geometry: Geometry, displacement_mm: float, die_velocity_mm_s: float) -> tuple[np.ndarray, bool]:
