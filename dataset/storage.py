@@ -20,8 +20,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +28,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from forgerl.errors import InputError
+from forgerl.files import TEMPORARY_SUFFIX, write_atomically
 
 SCHEMA_VERSION = 1
 MANIFEST = "manifest.json"
@@ -104,21 +104,6 @@ def sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
-TEMPORARY_SUFFIX = ".tmp-"
-
-
-def _replace_atomically(path: Path, write: Callable[[Path], object]) -> None:
-    """Write through ``write(tmp_path)``, fsync, then move over ``path``."""
-    tmp = path.with_name(f".{path.name}{TEMPORARY_SUFFIX}{os.getpid()}")
-    try:
-        write(tmp)
-        with tmp.open("rb+") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def own_files(directory: Path) -> list[Path]:
     """The files this module writes into a dataset folder (shards, manifest, temporaries)."""
     return [p for p in directory.iterdir() if p.name == MANIFEST or _is_shard(p.name) or is_temporary(p.name)]
@@ -143,14 +128,14 @@ def is_temporary(name: str) -> bool:
 def write_table(path: Path, rows: Mapping[str, list[Any]], schema: pa.Schema) -> dict[str, Any]:
     """Write one Parquet table atomically; returns its manifest entry (name, rows, sha256)."""
     table = pa.Table.from_pydict(dict(rows), schema=schema)
-    _replace_atomically(path, lambda tmp: pq.write_table(table, tmp))
+    write_atomically(path, lambda tmp: pq.write_table(table, tmp))
     return {"name": path.name, "rows": table.num_rows, "sha256": sha256(path)}
 
 
 def write_manifest(directory: Path, manifest: Mapping[str, Any]) -> None:
     """Write the manifest atomically."""
     text = json.dumps(manifest, indent=1, sort_keys=True)
-    _replace_atomically(directory / MANIFEST, lambda tmp: tmp.write_text(text))
+    write_atomically(directory / MANIFEST, lambda tmp: tmp.write_text(text))
 
 
 def read_manifest(directory: Path) -> dict[str, Any] | None:

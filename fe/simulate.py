@@ -20,9 +20,7 @@ from __future__ import annotations
 
 import csv
 import math
-import os
 import sys
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -33,6 +31,7 @@ from tqdm import tqdm
 
 from forgerl.errors import InputError
 from forgerl.fe.solver import FESolverError
+from forgerl.files import write_atomically
 from forgerl.process import (
     CONTROL_INTERVAL_S,
     INITIAL_STRAIN_RATE,
@@ -164,21 +163,20 @@ def simulate(
 
 
 def write_interval_csv(simulation: Simulation, path: Path) -> Path:
-    """Write ``CSV_COLUMNS``, one row per interval, atomically: a temporary file in the same folder is
-    moved over ``path``, so a reader never sees a half-written file. Returns ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.NamedTemporaryFile("w", newline="", dir=path.parent, prefix=f".{path.name}.", delete=False) as f:
-        try:
+    """Write ``CSV_COLUMNS``, one row per interval, atomically (``forgerl.files.write_atomically``), so a
+    reader never sees a half-written file. Returns ``path``."""
+
+    def write(tmp: Path) -> None:
+        with tmp.open("w", newline="") as f:
             writer = csv.writer(f)
             writer.writerow(CSV_COLUMNS)
             for m in simulation.intervals:
                 writer.writerow([m.time_s, m.displacement_mm, m.die_velocity_mm_s, m.force_n, m.element_stress_mpa,
                                  m.info.get("plastic_strain", math.nan),
                                  m.info.get("plastic_strain_rate_per_s", math.nan)])
-        except BaseException:
-            Path(f.name).unlink()
-            raise
-    os.replace(f.name, path)
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_atomically(path, write)
     return path
 
 
