@@ -20,7 +20,9 @@ GOAL_SPEED_UP = 1.7
 
 def bench_dataset(geometry: str, episodes: int, workers: int, mesh: str | None, seed: int) -> dict[str, Any]:
     """Generate ``episodes`` FE rollouts with 1 and with ``workers`` workers; returns both rates and their ratio."""
-    config = DatasetConfig(geometry=geometry, episodes=episodes, seed=seed, mesh=mesh, shard_size=episodes)
+    backend_kwargs = {} if mesh is None else {"mesh": mesh}
+    config = DatasetConfig(geometry=geometry, episodes=episodes, seed=seed, backend_kwargs=backend_kwargs,
+                           shard_size=episodes)
     runs = {}
     with tempfile.TemporaryDirectory(prefix="forgerl-bench-") as folder:
         for count in (1, workers):

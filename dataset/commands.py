@@ -6,9 +6,14 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from forgerl.cli import Command
+from forgerl.cli import (
+    Command,
+    add_backend_arguments,
+    add_controller_arguments,
+    backend_from_args,
+    controller_from_args,
+)
 from forgerl.dataset.engine import ENGINES
-from forgerl.episode import BACKENDS
 from forgerl.process import GEOMETRIES
 
 
@@ -18,8 +23,8 @@ def _configure_generate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=1, help="parallel rollouts, at most the CPU count (default 1)")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="dataset folder (created, or resumed)")
     p.add_argument("--engine", default="local", help=f"one of: {', '.join(ENGINES)} (default local)")
-    p.add_argument("--backend", default="fe", help=f"one of: {', '.join(BACKENDS)} (default fe)")
-    p.add_argument("--mesh", metavar="NRxNZ", help="FE mesh (default: 20x32 cylinder, 96x16 bone)")
+    add_backend_arguments(p)
+    add_controller_arguments(p, required=False)
     p.add_argument("--shard-size", type=int, default=10, help="rollouts per shard, the unit of resuming (default 10)")
     p.add_argument("--force", action="store_true", help="replace a dataset made with another config")
 
@@ -27,12 +32,16 @@ def _configure_generate(p: argparse.ArgumentParser) -> None:
 def _run_generate(args: argparse.Namespace) -> dict[str, Any]:
     from forgerl.dataset.generate import DatasetConfig, generate
 
+    backend, backend_kwargs = backend_from_args(args)
+    controller, controller_kwargs = controller_from_args(args)
     config = DatasetConfig(
         geometry=args.geometry,
         episodes=args.episodes,
         seed=args.seed,
-        backend=args.backend,
-        mesh=args.mesh,
+        backend=backend,
+        backend_kwargs=backend_kwargs,
+        controller=controller,
+        controller_kwargs=controller_kwargs,
         shard_size=args.shard_size,
     )
     return generate(

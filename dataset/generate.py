@@ -18,12 +18,21 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from forgerl.controller import Controller
 from forgerl.dataset import storage
 from forgerl.dataset.engine import check_engine, check_workers, run_tasks
-from forgerl.dataset.samplers import DATASET_SCALE_RANGE, FAMILY_WEIGHTS, build_controller, plan_rollout
-from forgerl.episode import Trajectory, draw_surface, make_process, run_episode
+from forgerl.dataset.samplers import (
+    DATASET_SCALE_RANGE,
+    FAMILY_WEIGHTS,
+    Banded,
+    RolloutPlan,
+    build_controller,
+    plan_rollout,
+)
+from forgerl.episode import Trajectory, draw_surface, run_episode
 from forgerl.errors import InputError
 from forgerl.process import Process, geometry_by_name
+from forgerl.registry import CONTROLLERS, make_controller, make_process
 
 GROUPS = ("base", "shaft")
 """Bone element groups stored as their own columns (``sigma_base``, ``sigma_shaft``)."""
@@ -36,8 +45,11 @@ class DatasetConfig:
     :param geometry: ``cylinder`` or ``bone``.
     :param episodes: number of rollouts N (> 0).
     :param seed: dataset seed; rollout i's plan depends on (seed, i) only.
-    :param backend: ``fe`` or ``homogeneous``.
-    :param mesh: FE mesh ``NRxNZ`` (None: the geometry's default).
+    :param backend: a name of ``forgerl.registry.BACKENDS`` (``fe``, ``homogeneous``, ...).
+    :param backend_kwargs: the backend factory's keyword arguments (the FE's ``mesh``, ...).
+    :param controller: a name of ``forgerl.registry.CONTROLLERS`` that runs every rollout (inside the same
+        velocity band as the families); None: the exploration families of ``samplers``.
+    :param controller_kwargs: the controller factory's keyword arguments.
     :param shard_size: rollouts per shard (the unit of resumption).
     :param scale_range: λ_global range of the surfaces.
     :param family_weights: share of each profile family.
@@ -47,7 +59,9 @@ class DatasetConfig:
     episodes: int
     seed: int = 0
     backend: str = "fe"
-    mesh: str | None = None
+    backend_kwargs: dict[str, Any] = field(default_factory=dict)
+    controller: str | None = None
+    controller_kwargs: dict[str, Any] = field(default_factory=dict)
     shard_size: int = 10
     scale_range: tuple[float, float] = DATASET_SCALE_RANGE
     family_weights: dict[str, float] = field(default_factory=lambda: dict(FAMILY_WEIGHTS))
@@ -60,6 +74,10 @@ class DatasetConfig:
         unknown = set(self.family_weights) - set(FAMILY_WEIGHTS)
         if unknown or min(self.family_weights.values()) < 0 or sum(self.family_weights.values()) <= 0:
             raise InputError(f"family weights must be ≥ 0, not all 0, over {', '.join(FAMILY_WEIGHTS)}")
+        if self.controller is None and self.controller_kwargs:
+            raise InputError(f"controller arguments {', '.join(self.controller_kwargs)} need a controller")
+        if self.controller is not None:
+            CONTROLLERS.check(self.controller, self.controller_kwargs)
 
     def to_json(self) -> dict[str, Any]:
         """The config as stored in the manifest (lists, not tuples, so it compares equal after a reload)."""
@@ -84,7 +102,14 @@ class RolloutTask:
 def _process(config: DatasetConfig) -> Process:
     """A new Process per rollout: a rollout is then a function of its task alone, whatever ran before it in
     the same worker, by construction; building one takes 10–50 ms, nothing next to a rollout."""
-    return make_process(geometry_by_name(config.geometry), config.backend, config.mesh)
+    return make_process(geometry_by_name(config.geometry), config.backend, config.backend_kwargs)
+
+
+def _controller(config: DatasetConfig, plan: RolloutPlan) -> Controller:
+    """The plan's exploration family, or the config's one controller inside the same velocity band."""
+    if config.controller is None:
+        return build_controller(plan)
+    return Banded(make_controller(config.controller, config.controller_kwargs))
 
 
 def interval_rows(rollout_id: int, trajectory: Trajectory) -> dict[str, list[Any]]:
@@ -118,7 +143,7 @@ def run_rollout(task: RolloutTask) -> dict[str, Any]:
         surface = draw_surface(geometry, plan.surface_seed, plan.global_scale)
         surface_params = {k: float(v) for k, v in surface.parameters.items()}
         process = _process(config)
-        trajectory = run_episode(process, build_controller(plan), surface)
+        trajectory = run_episode(process, _controller(config, plan), surface)
         intervals = interval_rows(task.rollout_id, trajectory)
         status, reason = trajectory.status, trajectory.reason
         reward_sum = trajectory.episode_reward
@@ -131,7 +156,7 @@ def run_rollout(task: RolloutTask) -> dict[str, Any]:
         "surface_seed": plan.surface_seed,
         "global_scale": plan.global_scale,
         "surface_params": json.dumps(surface_params, sort_keys=True),
-        "family": plan.family,
+        "family": plan.family if config.controller is None else config.controller,
         "family_params": json.dumps(plan.params, sort_keys=True),
         "status": status,
         "reason": reason,
@@ -233,7 +258,10 @@ def generate(
         "out": str(out),
         "geometry": config.geometry,
         "backend": config.backend,
-        "mesh": config.mesh,
+        "backend_kwargs": config.backend_kwargs,
+        "controller": config.controller,
+        "controller_kwargs": config.controller_kwargs,
+        "mesh": config.backend_kwargs.get("mesh"),
         "engine": engine,
         "workers": workers,
         "episodes": config.episodes,

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from forgerl.dataset.loader import Dataset
-from forgerl.fe.surface import DEFAULT_SETTINGS
+from forgerl.material.surface import DEFAULT_SETTINGS
 
 TRAINING_SCALE_RANGE = DEFAULT_SETTINGS.global_scale_range
 """λ_global range the paper trains on (SPEC §2), marked in the coverage figures."""

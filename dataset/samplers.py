@@ -38,11 +38,11 @@ import numpy as np
 
 from forgerl.controller import Controller
 from forgerl.controllers import PID, PID_GAINS, PIDGains
-from forgerl.fe.surface import SCALE_LIMITS
-from forgerl.process import CONTROL_INTERVAL_S, Geometry, Measurement
+from forgerl.material.surface import SCALE_LIMITS
+from forgerl.process import CONTROL_INTERVAL_S, Geometry, PressMeasurement
 
 if TYPE_CHECKING:
-    from forgerl.fe.profiles import FixedProfile
+    from forgerl.material.profiles import FixedProfile
 
 FAMILY_WEIGHTS = {
     "perturbed_fixed": 0.25,
@@ -143,18 +143,18 @@ class Banded:
     :param inner: the controller whose Δv is clipped.
     """
 
-    privileged = False
-
     def __init__(self, inner: Controller) -> None:
         self.inner = inner
         self.name = inner.name
+        # The band only clips Δv; what the inner controller may see is its own business.
+        self.privileged = inner.privileged
         self._geometry: Geometry | None = None
 
     def reset(self, geometry: Geometry) -> None:
         self._geometry = geometry
         self.inner.reset(geometry)
 
-    def act(self, history: Sequence[Measurement]) -> float:
+    def act(self, history: Sequence[PressMeasurement]) -> float:
         g = self._geometry
         assert g is not None, "reset() first"
         v = history[-1].die_velocity_mm_s
@@ -184,7 +184,7 @@ class ProfileVariant:
         self._burst_windows: list[tuple[float, float, float]] = []
 
     def reset(self, geometry: Geometry) -> None:
-        from forgerl.fe.profiles import fixed_profile
+        from forgerl.material.profiles import fixed_profile
 
         self._profile = fixed_profile(geometry)
         duration_s = self._profile.processing_time_s
@@ -192,7 +192,7 @@ class ProfileVariant:
         self._rng = np.random.default_rng(self._seed)
         self._noise = 0.0
 
-    def act(self, history: Sequence[Measurement]) -> float:
+    def act(self, history: Sequence[PressMeasurement]) -> float:
         assert self._profile is not None, "reset() first"
         m = history[-1]
         theta = CONTROL_INTERVAL_S / WOBBLE_CORRELATION_S
@@ -229,7 +229,7 @@ class OUWalk:
         self._x = 0.0
         self._limit = geometry.max_velocity_change_mm_s
 
-    def act(self, history: Sequence[Measurement]) -> float:
+    def act(self, history: Sequence[PressMeasurement]) -> float:
         self._x += self.theta * (self.mean - self._x) + self.sigma * self._rng.standard_normal()
         return self._limit * float(np.clip(self._x, -1.0, 1.0))
 
@@ -259,7 +259,7 @@ class RateSteps:
         self._until_s = -1.0
         self._half_height_mm = geometry.half_height_mm
 
-    def act(self, history: Sequence[Measurement]) -> float:
+    def act(self, history: Sequence[PressMeasurement]) -> float:
         m = history[-1]
         if m.time_s >= self._until_s:
             lo, hi = self.rate_range

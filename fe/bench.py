@@ -55,22 +55,17 @@ def bench_fe(geometry: Geometry, mesh: str | None = None, repeats: int = 3, seed
     :param repeats: episodes timed (≥ 1).
     :param seed: seed of the surface's roughness (λ_global is fixed at ``BENCH_SCALE``).
     """
-    from forgerl.episode import draw_surface
+    from forgerl.controllers import FixedProfileController
+    from forgerl.episode import draw_surface, run_episode
     from forgerl.fe.process import FEProcess, FESettings, mesh_size
-    from forgerl.fe.simulate import FAILED, simulate, velocity_program
-    from forgerl.fe.solver import FESolverError
+    from forgerl.fe.simulate import FAILED, simulate
 
     process = FEProcess(geometry, FESettings(mesh=mesh))
     surface = draw_surface(geometry, seed, scale=BENCH_SCALE)
-    program = velocity_program("fixed", geometry)
     with one_core() as cpu:
-        m = process.reset(surface)
-        try:
-            for _ in range(WARM_UP_INTERVALS):
-                m = process.step(program(m))
-        except FESolverError:
-            pass  # the same failure ends the first timed episode, which reports it
-        runs = [simulate(process, program, surface) for _ in range(repeats)]
+        # A failure here ends the first timed episode too, which reports it.
+        run_episode(process, FixedProfileController(), surface, max_steps=WARM_UP_INTERVALS, press_limit=False)
+        runs = [simulate(process, FixedProfileController(), surface) for _ in range(repeats)]
     first = runs[0].figures()
     failed = [run for run in runs if run.status == FAILED]
     walls = [run.wall_time_s for run in runs]

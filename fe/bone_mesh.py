@@ -42,7 +42,8 @@ from numbers import Integral, Real
 import numpy as np
 
 from forgerl.errors import InputError
-from forgerl.fe.mesh import Mesh
+from forgerl.fe.mesh import Mesh, parse_mesh_size
+from forgerl.process import BoneSection
 
 # Element groups whose average von Mises stress is σ (SPEC §4: σ = the larger of the two). Both are blocks
 # at mid-height, the region that deforms most under flat dies with friction (the shear zones from the die
@@ -62,23 +63,10 @@ _TABULATION_POINTS_PER_MM = 200
 
 
 @dataclass(frozen=True)
-class BoneGeometry:
-    """Dimensions of the quarter section (mm); defaults are the paper's part (SPEC §4).
-
-    :param base_half_height: half the base height (the full base is 44 mm high), mm.
-    :param shaft_half_height: half the shaft height (the full shaft is 20 mm high), mm.
-    :param half_length: half the part length, from mid-length to the end face of a base (151 / 2), mm.
-    :param base_length: length of one base's flat top, measured from the end face inwards, mm. Not in the
-        paper; 25 mm makes each base a compact block (25 × 44 mm in the full part) next to a long shaft.
-    :param transition_length: length of the cosine transition between the shaft top and the base top, mm.
-        Not in the paper; 15 mm keeps the steepest slope of the profile at ≈ 51° for the default heights.
-    """
-
-    base_half_height: float = 22.0
-    shaft_half_height: float = 10.0
-    half_length: float = 75.5
-    base_length: float = 25.0
-    transition_length: float = 15.0
+class BoneGeometry(BoneSection):
+    """The bone section (``forgerl.process.BoneSection``: its defaults are the part every Process uses),
+    checked, with what the mesh needs on top. ``depth`` is not read by the mesh (the FE scales the force
+    by ``FESettings.bone_depth_mm``)."""
 
     def __post_init__(self) -> None:
         for name in ("base_half_height", "shaft_half_height", "half_length", "base_length",
@@ -98,11 +86,6 @@ class BoneGeometry:
                 f"{self.base_length + self.transition_length!r} mm must be below half_length = "
                 f"{self.half_length!r} mm, leaving a flat shaft at mid-length"
             )
-
-    @property
-    def shaft_flat_length(self) -> float:
-        """Length of the flat shaft top in the quarter, from x = 0 to the start of the transition (mm)."""
-        return self.half_length - self.base_length - self.transition_length
 
     @property
     def transition_start(self) -> float:
@@ -134,9 +117,7 @@ class BoneGeometry:
     def height(self, x: np.ndarray | float) -> np.ndarray:
         """Top of the quarter section z = h(x) (mm) at x (mm, 0 … half_length)."""
         x = np.asarray(x, dtype=np.float64)
-        s = np.clip((x - self.transition_start) / self.transition_length, 0.0, 1.0)
-        step = self.base_half_height - self.shaft_half_height
-        return self.shaft_half_height + step * 0.5 * (1.0 - np.cos(np.pi * s))
+        return self.transition_half_height(np.clip((x - self.transition_start) / self.transition_length, 0.0, 1.0))
 
 
 def bone_mesh(elements_along: int = 96, elements_through: int = 16, *,
@@ -228,6 +209,12 @@ def bone_mesh(elements_along: int = 96, elements_through: int = 16, *,
         surface_nodes=np.unique(np.concatenate([top, end_face])).astype(np.int64),
         axisymmetric=False,
     )
+
+
+def bone_mesh_of_size(size: str) -> Mesh:
+    """The bone mesh of a size ``"ALONGxTHROUGH"`` (the builder named by ``forgerl.process.BONE``)."""
+    along, through = parse_mesh_size(size)
+    return bone_mesh(along, through)
 
 
 def _column_positions(g: BoneGeometry, elements_along: int) -> np.ndarray:

@@ -1,186 +1,95 @@
-"""Subcommands of the material and FE stage."""
+"""Subcommands of the FE stage: ``simulate``."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Any
 
-from forgerl.cli import Command, Figures, positive_int
+from forgerl.cli import (
+    Command,
+    Figures,
+    add_backend_arguments,
+    add_controller_arguments,
+    backend_from_args,
+    controller_from_args,
+)
 from forgerl.errors import InputError
-from forgerl.process import GEOMETRIES, INITIAL_STRAIN_RATE, geometry_by_name
+from forgerl.process import GEOMETRIES, geometry_by_name
 
-if TYPE_CHECKING:
-    from forgerl.fe.process import FESettings
-
-
-def _configure_surface(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--scale", type=float, help="fix λ_global (0.785 … 1.445); drawn from the seed otherwise")
-    p.add_argument("--strain-max", type=float, default=0.8, help="largest true strain (0.8 cylinder, 1.6 bone)")
-    p.add_argument("--plot", type=Path, metavar="DIR", help="write Figs. 4, 9 and 10 as PNGs into DIR")
-    p.add_argument("--material", type=Path, metavar="FILE", help="parameter file (default: the calibrated set)")
-
-
-def _run_surface(args: argparse.Namespace) -> Figures:
-    from forgerl.fe.material import load_parameters
-    from forgerl.fe.surface import TEST_RATES, base_surface, synthetic_surface
-
-    material = load_parameters(args.material)
-    surface = synthetic_surface(args.seed, scale=args.scale, strain_max=args.strain_max, material=material)
-    figures: Figures = {
-        "seed": args.seed,
-        "global_scale": surface.global_scale,
-        "peak_stress_mpa": {f"{r:g}": surface.peak_stress(r) for r in TEST_RATES},
-        "parameters": surface.parameters,
-    }
-    if args.plot:
-        from forgerl.fe import plots
-        from forgerl.fe.profiles import constant_peak_stress_path
-
-        scales = (0.95, 1.06, 1.17, 1.28)
-        same_roughness = [
-            synthetic_surface(args.seed, scale=s, strain_max=args.strain_max, material=material) for s in scales
-        ]
-        figures["plots"] = [
-            str(plots.plot_surface(surface, constant_peak_stress_path(surface), args.plot / "fig04_surface.png")),
-            str(plots.plot_layers(surface, args.plot / "fig09_layers.png")),
-            str(plots.plot_flow_curves(same_roughness, base_surface(args.strain_max, 1.115, material=material),
-                                       args.plot / "fig10_flow_curves.png")),
-        ]
-    return figures
-
-
-def _configure_surface_stats(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--n", type=positive_int, default=1000, help="number of surfaces (default 1000)")
-    p.add_argument("--plot", type=Path, metavar="DIR", help="write the histograms of Fig. 11 into DIR")
-
-
-def _run_surface_stats(args: argparse.Namespace) -> Figures:
-    from forgerl.fe.surface_stats import surface_statistics
-
-    stats = surface_statistics(args.n, args.seed, progress=not args.json)
-    figures = stats.figures()
-    if args.plot:
-        from forgerl.fe.plots import plot_peak_histograms
-
-        figures["plots"] = [str(plot_peak_histograms(stats.peak_stress_mpa, stats.base_peak_mpa,
-                                                     args.plot / "fig11_peak_histograms.png"))]
-    return figures
-
-
-def _configure_profile(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--geometry", default="cylinder", help="cylinder or bone")
-    p.add_argument("--plot", type=Path, metavar="DIR", help="write Fig. 5 (cylinder) or Fig. 7 (bone) into DIR")
-
-
-def _run_profile(args: argparse.Namespace) -> Figures:
-    from forgerl.fe.profiles import (
-        FixedProfile,
-        LogisticProfile,
-        ResetProfile,
-        constant_peak_stress_path,
-        fixed_profile,
-        reference_logistic,
-    )
-    from forgerl.fe.surface import base_surface
-
-    geometry = geometry_by_name(args.geometry)
-    profile = fixed_profile(geometry)
-    logistic = reference_logistic()
-    figures: Figures = {
-        "geometry": geometry.name,
-        "final_strain": geometry.final_strain,
-        "time_s": profile.processing_time_s,
-        "constant_rate_time_s": geometry.final_strain / INITIAL_STRAIN_RATE,
-        "logistic": {"L": logistic.L, "k": logistic.k, "e0": logistic.e0},
-        "initial_die_velocity_mm_s": float(profile.die_velocity_at_time(0.0)),
-    }
-    if geometry.name == "cylinder":
-        path = constant_peak_stress_path(base_surface(geometry.final_strain))
-        figures["constant_peak_stress_path_time_s"] = path.time_s()
-        figures["path_max_stress_error_mpa"] = path.max_stress_error_mpa
-        figures["held_peak_stress_mpa"] = path.peak_stress_mpa
-        if args.plot:
-            from forgerl.fe.plots import plot_cylinder_profile
-
-            figures["plots"] = [str(plot_cylinder_profile(path, profile, args.plot / "fig05_cylinder_profile.png"))]
-        return figures
-    plain = LogisticProfile(logistic.L, logistic.k, logistic.e0, geometry.final_strain)
-    without_reset = FixedProfile(plain, geometry)
-    figures["time_without_reset_s"] = without_reset.processing_time_s
-    # The paper quotes its bone times to strain 1.6; the stroke (44 -> 8.9866 mm) ends at 1.588.
-    figures["time_to_strain_1_6_s"] = ResetProfile(logistic, final_strain=1.6).processing_time_s
-    figures["time_without_reset_to_strain_1_6_s"] = float(plain.time_at_strain(1.6))
-    if args.plot:
-        from forgerl.fe.plots import plot_bone_profile
-
-        figures["plots"] = [str(plot_bone_profile(profile, without_reset, args.plot / "fig07_bone_profile.png"))]
-    return figures
+# The FE's own flags, each short for one keyword argument of the backend factory (``forgerl.fe.process.fe_process``).
+_FE_FLAGS = {
+    "friction": "friction",
+    "youngs_modulus": "youngs_modulus_mpa",
+    "poisson": "poisson",
+    "element": "chosen_element",
+    "flow_curve": "flow_curve",
+}
 
 
 def _configure_simulate(p: argparse.ArgumentParser) -> None:
-    from forgerl.fe.simulate import CSV_COLUMNS, PROGRAMS
+    from forgerl.fe.simulate import CSV_COLUMNS
 
     p.add_argument("--geometry", required=True, help=f"one of: {', '.join(GEOMETRIES)}")
-    p.add_argument("--controller", required=True, help=f"velocity program, one of: {', '.join(PROGRAMS)}")
+    add_controller_arguments(p)
     p.add_argument("--velocity", type=float, metavar="MM_S",
-                   help="die velocity of constant-velocity (mm/s per die; default: 0.0013 1/s on the initial height)")
+                   help="short for --controller-arg velocity_mm_s=MM_S of constant-velocity (mm/s per die)")
+    p.add_argument("--press-limit", action="store_true",
+                   help="clip |Δv| per interval to the geometry's press limit (off: the programs set v directly)")
     p.add_argument("--scale", type=float, help="fix λ_global of the surface; drawn from the seed otherwise")
-    p.add_argument("--mesh", metavar="NRxNZ", help="FE mesh (default: 20x32 cylinder, 96x16 bone)")
-    p.add_argument("--friction", type=float, default=0.1, metavar="MU", help="Coulomb friction μ (default 0.1)")
+    add_backend_arguments(p)
+    p.add_argument("--friction", type=float, metavar="MU", help="Coulomb friction μ (default 0.1)")
     p.add_argument("--E", type=float, dest="youngs_modulus", metavar="MPA",
                    help="Young's modulus (MPa; default: the parameter file's)")
     p.add_argument("--nu", type=float, dest="poisson", help="Poisson's ratio (default: the parameter file's)")
     p.add_argument("--element", type=int, metavar="ID",
                    help="cylinder: id of the element whose σ is measured (default: the one at the centre)")
-    p.add_argument("--flow-curve", type=Path, metavar="CSV",
+    p.add_argument("--flow-curve", metavar="CSV",
                    help="rate-independent flow curve (plastic strain, stress MPa) that replaces the surface")
     p.add_argument("--csv", type=Path, metavar="FILE", help=f"write one row per interval: {', '.join(CSV_COLUMNS)}")
     p.add_argument("--plot", type=Path, metavar="DIR",
                    help="write the deformed mesh coloured by ε̄p (Figs. 13–14) and force–displacement into DIR")
 
 
-def _fe_settings(args: argparse.Namespace) -> FESettings:
-    from forgerl.fe.material import load_parameters
-    from forgerl.fe.process import FESettings
-    from forgerl.fe.solver import SolverSettings
-    from forgerl.fe.yield_table import load_flow_curve_csv
-
-    material = load_parameters()
-    solver = SolverSettings(
-        youngs_modulus_mpa=material.youngs_modulus_mpa if args.youngs_modulus is None else args.youngs_modulus,
-        poisson=material.poisson_ratio if args.poisson is None else args.poisson,
-        friction=args.friction,
-    )
-    flow_curve = None if args.flow_curve is None else load_flow_curve_csv(args.flow_curve)
-    return FESettings(mesh=args.mesh, solver=solver, chosen_element=args.element, flow_curve=flow_curve)
+def _simulate_kwargs(args: argparse.Namespace) -> tuple[str, dict[str, Any], str, dict[str, Any]]:
+    """Backend and controller (name, kwargs) of a simulate command line, the FE flags folded in."""
+    backend, backend_kwargs = backend_from_args(args, {key: getattr(args, flag) for flag, key in _FE_FLAGS.items()})
+    controller, controller_kwargs = controller_from_args(args, {"velocity_mm_s": args.velocity})
+    assert controller is not None  # --controller is required
+    return backend, backend_kwargs, controller, controller_kwargs
 
 
 def _run_simulate(args: argparse.Namespace) -> Figures:
     from forgerl.episode import draw_surface
-    from forgerl.fe.process import FEProcess, mesh_size
-    from forgerl.fe.simulate import plot_simulation, simulate, velocity_program, write_interval_csv
+    from forgerl.fe.simulate import plot_simulation, simulate, write_interval_csv
+    from forgerl.registry import make_controller, make_process
 
     geometry = geometry_by_name(args.geometry)
-    program = velocity_program(args.controller, geometry, args.velocity)
-    if args.element is not None and geometry.name != "cylinder":
-        raise InputError(f"--element {args.element} applies to the cylinder; the bone measures its element groups")
-    if args.flow_curve is not None and args.scale is not None:
+    backend, backend_kwargs, controller, controller_kwargs = _simulate_kwargs(args)
+    replaced = backend_kwargs.get("flow_curve") is not None
+    if replaced and args.scale is not None:
         raise InputError(f"--scale {args.scale} has no effect: --flow-curve replaces the surface")
-    settings = _fe_settings(args)
-    surface = None if args.flow_curve is not None else draw_surface(geometry, args.seed, args.scale)
-    process = FEProcess(geometry, settings)
-    simulation = simulate(process, program, surface, progress=not args.json)
+    if args.plot is not None and backend != "fe":
+        raise InputError(f"--plot draws the FE mesh; it needs --backend fe, not {backend}")
+    process = make_process(geometry, backend, backend_kwargs)
+    surface = None if replaced else draw_surface(geometry, args.seed, args.scale)
+    simulation = simulate(process, make_controller(controller, controller_kwargs), surface,
+                          press_limit=args.press_limit, progress=not args.json)
+    solver = getattr(getattr(process, "settings", None), "solver", None)
     figures: Figures = {
         "geometry": geometry.name,
-        "controller": args.controller,
+        "controller": controller,
+        "controller_kwargs": controller_kwargs,
+        "backend": backend,
+        "backend_kwargs": backend_kwargs,
+        "press_limit": args.press_limit,
         "seed": args.seed,
         "global_scale": None if surface is None else surface.global_scale,
-        "flow_curve": None if args.flow_curve is None else str(args.flow_curve),
-        "mesh": mesh_size(geometry, args.mesh),
-        "friction": settings.solver.friction,
-        "youngs_modulus_mpa": settings.solver.youngs_modulus_mpa,
-        "poisson": settings.solver.poisson,
+        "flow_curve": backend_kwargs.get("flow_curve"),
+        "mesh": backend_kwargs.get("mesh") or (geometry.default_mesh if backend == "fe" else None),
+        "friction": None if solver is None else solver.friction,
+        "youngs_modulus_mpa": None if solver is None else solver.youngs_modulus_mpa,
+        "poisson": None if solver is None else solver.poisson,
     }
     figures.update(simulation.figures())
     if args.csv is not None:
@@ -191,11 +100,6 @@ def _run_simulate(args: argparse.Namespace) -> Figures:
 
 
 COMMANDS: list[Command] = [
-    Command("surface", "one synthetic flow-stress surface: peak stresses at the test rates", _configure_surface,
-            _run_surface),
-    Command("surface-stats", "statistics of many surfaces: peak-stress quantiles and ΔP-correlation",
-            _configure_surface_stats, _run_surface_stats),
-    Command("profile", "the fixed acceleration profile of a geometry (SPEC §3)", _configure_profile, _run_profile),
-    Command("simulate", "one FE episode of a velocity program: figures, per-interval CSV, mesh pictures",
+    Command("simulate", "one FE episode of a controller (velocity program): figures, per-interval CSV, mesh pictures",
             _configure_simulate, _run_simulate),
 ]

@@ -12,10 +12,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from forgerl.errors import InputError
+from forgerl.process import CYLINDER, CYLINDER_RADIUS_MM
 
-CYLINDER_RADIUS_MM = 2.5
-CYLINDER_HALF_HEIGHT_MM = 4.0
-DEFAULT_CYLINDER_MESH = "20x32"
+CYLINDER_HALF_HEIGHT_MM = CYLINDER.half_height_mm
+DEFAULT_CYLINDER_MESH = CYLINDER.default_mesh
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,7 @@ Full-part scaling (``force_n`` is the force of the full part on one die):
   model is already that of the full part;
 - bone: the plane-strain quarter gives a force per mm of depth for half the length; the full part's force is
   2 × (quarter force per mm) × ``FESettings.bone_depth_mm``. The paper gives no depth: the default is the one
-  of the homogeneous stand-in (``forgerl.fe.homogeneous.BONE_DEPTH_MM``), so both Processes agree.
+  of the homogeneous stand-in (``forgerl.process.BONE_SECTION.depth``), so both Processes agree.
 
 Measured stress σ (SPEC §4): cylinder, the von Mises stress of the element group ``"chosen"`` (default: the
 element at the specimen centre; ``FESettings.chosen_element`` picks another); bone, the average von Mises stress
@@ -21,6 +21,7 @@ of the ``"base"`` and ``"shaft"`` groups, σ = the larger one.
 
 from __future__ import annotations
 
+import importlib
 import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -28,21 +29,18 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from forgerl.errors import InputError
-from forgerl.fe.homogeneous import BONE_DEPTH_MM
-from forgerl.fe.mesh import DEFAULT_CYLINDER_MESH, Mesh, cylinder_mesh, parse_mesh_size
+from forgerl.fe.mesh import Mesh
 from forgerl.fe.solver import Solver, SolverSettings, SolverState
-from forgerl.fe.yield_table import YieldTable
-from forgerl.process import Geometry, Measurement, check_die_velocity, interval_step_ends
+from forgerl.material.yield_table import YieldTable
+from forgerl.process import BONE_SECTION, Geometry, Measurement, check_die_velocity, interval_step_ends
 
 if TYPE_CHECKING:
-    from forgerl.fe.surface import FlowStressSurface
+    from forgerl.material.surface import FlowStressSurface
 
-DEFAULT_BONE_MESH = "96x16"
-"""Bone mesh: elements along the length × through the half height (``forgerl.fe.bone_mesh``)."""
 
 
 def _default_solver() -> SolverSettings:
-    from forgerl.fe.material import load_parameters
+    from forgerl.material.material import load_parameters
 
     material = load_parameters()
     return SolverSettings(youngs_modulus_mpa=material.youngs_modulus_mpa, poisson=material.poisson_ratio)
@@ -62,7 +60,7 @@ class FESettings:
 
     mesh: str | None = None
     solver: SolverSettings = field(default_factory=_default_solver)
-    bone_depth_mm: float = BONE_DEPTH_MM
+    bone_depth_mm: float = BONE_SECTION.depth
     chosen_element: int | None = None
     flow_curve: YieldTable | None = None
 
@@ -73,19 +71,51 @@ class FESettings:
 
 def mesh_size(geometry: Geometry, mesh: str | None) -> str:
     """The mesh size ``NRxNZ`` an FE run of this geometry uses: ``mesh``, or the geometry's default."""
-    return mesh or (DEFAULT_BONE_MESH if geometry.name == "bone" else DEFAULT_CYLINDER_MESH)
+    return mesh or geometry.default_mesh
 
 
 def build_mesh(geometry: Geometry, mesh: str | None) -> Mesh:
-    """The geometry's mesh at this size (``NRxNZ``; None: the default)."""
-    if geometry.name == "cylinder":
-        return cylinder_mesh(mesh_size(geometry, mesh))
-    if geometry.name == "bone":
-        from forgerl.fe.bone_mesh import bone_mesh
+    """The geometry's mesh at this size (``NRxNZ``; None: the default), built by the geometry's builder."""
+    module, _, function = geometry.mesh_builder.partition(":")
+    return getattr(importlib.import_module(module), function)(mesh_size(geometry, mesh))
 
-        along, through = parse_mesh_size(mesh_size(geometry, mesh))
-        return bone_mesh(along, through)
-    raise InputError(f"no FE model for geometry {geometry.name!r}; allowed: cylinder, bone")
+
+def fe_process(
+    geometry: Geometry,
+    mesh: str | None = None,
+    friction: float = 0.1,
+    youngs_modulus_mpa: float | None = None,
+    poisson: float | None = None,
+    chosen_element: int | None = None,
+    flow_curve: str | None = None,
+    bone_depth_mm: float = BONE_SECTION.depth,
+) -> FEProcess:
+    """The FE Process of the backend registry (``forgerl.registry.BACKENDS["fe"]``), from plain arguments.
+
+    :param geometry: the press set-up.
+    :param mesh: ``"NRxNZ"`` (None: the geometry's default).
+    :param friction: Coulomb friction μ at the dies.
+    :param youngs_modulus_mpa: E (MPa; None: the parameter file's).
+    :param poisson: ν (None: the parameter file's).
+    :param chosen_element: cylinder: the id of the element whose σ is measured (None: the centre one).
+    :param flow_curve: path of a CSV flow curve (plastic strain, stress MPa) that replaces the surface.
+    :param bone_depth_mm: out-of-plane depth (mm) of the bone for the full-part force.
+    """
+    from forgerl.material.material import load_parameters
+    from forgerl.material.yield_table import load_flow_curve_csv
+
+    if chosen_element is not None and geometry.name != "cylinder":
+        raise InputError(f"chosen_element {chosen_element} applies to the cylinder; the bone measures its groups")
+    material = load_parameters()
+    solver = SolverSettings(
+        youngs_modulus_mpa=material.youngs_modulus_mpa if youngs_modulus_mpa is None else youngs_modulus_mpa,
+        poisson=material.poisson_ratio if poisson is None else poisson,
+        friction=friction,
+    )
+    table = None if flow_curve is None else load_flow_curve_csv(flow_curve)
+    settings = FESettings(mesh=mesh, solver=solver, bone_depth_mm=bone_depth_mm, chosen_element=chosen_element,
+                          flow_curve=table)
+    return FEProcess(geometry, settings)
 
 
 @dataclass

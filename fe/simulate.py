@@ -1,19 +1,17 @@
-"""One press episode for ``forgerl simulate``: a simple die-velocity program on any Process, the record of
-its intervals (CSV), its figures (JSON) and its pictures.
+"""One press episode for ``forgerl simulate``: a controller on the one episode loop
+(``forgerl.episode.run_episode``), the record of its intervals (CSV), its figures (JSON) and its pictures.
 
-Velocity programs choose the die velocity (mm/s, per die) of the next 1 s control interval from the last
-measurement. They are schedules a press runs open loop, so they set v directly, without the controllers'
-press limit on |Δv| (``forgerl.episode.limited_change``):
+The open-loop programs are controllers of ``forgerl.registry.CONTROLLERS`` like any other:
+``constant-velocity`` (argument ``velocity_mm_s``, default the geometry's initial velocity), ``constant-rate``
+(``rate_per_s``, default 0.0013 1/s, the one constant-rate rule ``forgerl.controllers.constant_rate_velocity_mm_s``)
+and ``fixed`` (the paper's profile, taken at each interval's midpoint). They are schedules that set v
+directly, so ``simulate`` runs them without the press limit on |Δv| unless ``press_limit`` is set
+(``--press-limit``); a closed-loop controller (``pid``) can run here too.
 
-- ``constant-velocity``: v fixed (default: the geometry's initial velocity, 0.0013 1/s on the initial height);
-- ``constant-rate``: global true strain rate ε̇ = 0.0013 1/s (SPEC §7's 615 s reference) on the height at
-  mid-interval: v = ε̇·(h − v·Δt/2), i.e. v = ε̇·h / (1 + ε̇·Δt/2) with h = half-height − d, so the rate
-  over the interval is exact to second order in ε̇·Δt;
-- ``fixed``: the paper's fixed acceleration profile (``forgerl.fe.profiles.fixed_profile``), a schedule in
-  time, taken at the interval's midpoint.
-
-An FE failure (``FESolverError``) ends the episode with status ``failed``; everything up to the last
-converged interval is kept, so the CSV and the figures describe the part of the stroke that was run.
+A failed Process (``forgerl.process.ProcessFailure``: the FE solve did not converge after all cut-backs)
+ends the episode with status ``failed``; everything up to the last converged interval is kept, so the CSV and
+the figures describe the part of the stroke that was run. An episode cut by the geometry's step limit is
+``failed`` as well, with that reason.
 """
 
 from __future__ import annotations
@@ -22,36 +20,23 @@ import csv
 import math
 import sys
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from tqdm import tqdm
 
-from forgerl.errors import InputError
-from forgerl.fe.solver import FESolverError
+from forgerl.controller import Controller
+from forgerl.episode import Trajectory, run_episode
 from forgerl.files import write_atomically
-from forgerl.process import (
-    CONTROL_INTERVAL_S,
-    INITIAL_STRAIN_RATE,
-    Geometry,
-    Measurement,
-    Process,
-    check_die_velocity,
-)
+from forgerl.process import Geometry, Measurement, Process
 
 if TYPE_CHECKING:
     from forgerl.fe.process import FEProcess
-    from forgerl.fe.surface import FlowStressSurface
-
-VelocityProgram = Callable[[Measurement], float]
-"""Die velocity (mm/s) of the next control interval from the last measurement."""
-
-PROGRAMS = ("constant-velocity", "constant-rate", "fixed")
+    from forgerl.material.surface import FlowStressSurface
 
 DONE, FAILED = "done", "failed"
-"""Episode status: the stroke was reached / the FE solve failed (the CLI then exits with code 1)."""
+"""Episode status: the stroke was reached / the episode ended early (the CLI then exits with code 1)."""
 
 CSV_COLUMNS = ("t_s", "d_mm", "v_mm_s", "force_n", "sigma_mpa", "plastic_strain", "plastic_strain_rate_per_s")
 """One CSV row per control interval: end time (s), die displacement (mm) and velocity (mm/s) at its end,
@@ -59,47 +44,36 @@ die force (N, full part) and measured stress σ (MPa) averaged over it, and the 
 governing group's on the bone) equivalent plastic strain and its rate (1/s) at its end."""
 
 
-def velocity_program(name: str, geometry: Geometry, velocity_mm_s: float | None = None) -> VelocityProgram:
-    """The velocity program of this name (module docstring) for the geometry.
-
-    :param velocity_mm_s: the die velocity of ``constant-velocity`` (mm/s, > 0); not allowed for the others.
-    :raises InputError: for an unknown name, a velocity that is not > 0, or a velocity the program ignores.
-    """
-    if name not in PROGRAMS:
-        raise InputError(f"unknown velocity program {name!r}; allowed: {', '.join(PROGRAMS)}")
-    if name != "constant-velocity" and velocity_mm_s is not None:
-        raise InputError(f"a velocity ({velocity_mm_s!r} mm/s) only applies to constant-velocity, not to {name}")
-    if name == "constant-velocity":
-        v = geometry.initial_velocity_mm_s if velocity_mm_s is None else velocity_mm_s
-        check_die_velocity(v)
-        return lambda m: v
-    if name == "constant-rate":
-        rate, dt = INITIAL_STRAIN_RATE, CONTROL_INTERVAL_S
-        return lambda m: rate * (geometry.half_height_mm - m.displacement_mm) / (1.0 + 0.5 * rate * dt)
-    from forgerl.fe.profiles import fixed_profile
-
-    profile = fixed_profile(geometry)
-    return lambda m: float(profile.die_velocity_at_time(m.time_s + 0.5 * CONTROL_INTERVAL_S))
-
-
 @dataclass
 class Simulation:
     """What one episode did.
 
-    :param geometry: the episode's geometry.
-    :param measurements: the reset measurement, then one per control interval run.
+    :param trajectory: the episode as the episode loop recorded it.
     :param wall_time_s: wall-clock time of the episode (s), reset included.
-    :param error: the solver's message when the episode failed, empty otherwise.
     """
 
-    geometry: Geometry
-    measurements: list[Measurement] = field(default_factory=list)
+    trajectory: Trajectory
     wall_time_s: float = 0.0
-    error: str = ""
+
+    @property
+    def geometry(self) -> Geometry:
+        return self.trajectory.geometry
+
+    @property
+    def measurements(self) -> list[Measurement]:
+        """The reset measurement, then one per control interval run."""
+        return self.trajectory.measurements
 
     @property
     def status(self) -> str:
-        return FAILED if self.error else DONE
+        return DONE if self.trajectory.status == "done" else FAILED
+
+    @property
+    def error(self) -> str:
+        """Why the episode ended early (the Process's message, or the step limit); empty when it is done."""
+        if self.status == DONE:
+            return ""
+        return self.trajectory.reason or f"episode ended: {self.trajectory.status}"
 
     @property
     def intervals(self) -> list[Measurement]:
@@ -128,38 +102,38 @@ class Simulation:
             "increments_per_s": increments / self.wall_time_s if self.wall_time_s > 0.0 else None,
             "max_element_stress_mpa": max(m.element_stress_mpa for m in run) if run else None,
             "final_force_n": run[-1].force_n if run else None,
+            "velocity_total_variation_mm_s": self.trajectory.velocity_total_variation_mm_s,
         }
 
 
 def simulate(
-    process: Process, program: VelocityProgram, surface: FlowStressSurface | None, *, progress: bool = False
+    process: Process,
+    controller: Controller,
+    surface: FlowStressSurface | None,
+    *,
+    press_limit: bool = False,
+    progress: bool = False,
 ) -> Simulation:
-    """Run one episode from reset to the stroke (or to an FE failure).
+    """Run one episode from reset to the stroke (or until it ends early) on the one episode loop.
 
     :param process: the press (FE or a stand-in).
-    :param program: chooses each interval's die velocity.
+    :param controller: chooses each interval's Δv (an open-loop program or any other controller).
     :param surface: the episode's flow-stress surface (None when the FE's flow curve replaces it).
+    :param press_limit: clip Δv to the press limit; off by default, since the programs set v directly.
     :param progress: show a progress bar over the stroke on stderr.
     """
     geometry = process.geometry
-    simulation = Simulation(geometry)
     start = time.perf_counter()
-    simulation.measurements.append(process.reset(surface))
     bar_format = "{desc}: {percentage:3.0f}%|{bar}| {n:.3f}/{total:.3f} mm [{elapsed}<{remaining}{postfix}]"
     with tqdm(total=geometry.stroke_mm, desc=geometry.name, bar_format=bar_format, file=sys.stderr,
               disable=not progress) as bar:
-        while not simulation.measurements[-1].done:
-            last = simulation.measurements[-1]
-            try:
-                m = process.step(program(last))
-            except FESolverError as error:
-                simulation.error = str(error)
-                break
-            simulation.measurements.append(m)
-            bar.update(m.displacement_mm - last.displacement_mm)
+
+        def show(m: Measurement) -> None:
+            bar.update(m.displacement_mm - bar.n)
             bar.set_postfix_str(f"t={m.time_s:.0f} s, F={m.force_n:.0f} N, σ={m.element_stress_mpa:.1f} MPa")
-    simulation.wall_time_s = time.perf_counter() - start
-    return simulation
+
+        trajectory = run_episode(process, controller, surface, press_limit=press_limit, on_interval=show)
+    return Simulation(trajectory, time.perf_counter() - start)
 
 
 def write_interval_csv(simulation: Simulation, path: Path) -> Path:

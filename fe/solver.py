@@ -28,7 +28,8 @@ from scipy.sparse.csgraph import reverse_cuthill_mckee
 from forgerl.errors import InputError
 from forgerl.fe import kernels
 from forgerl.fe.mesh import Mesh
-from forgerl.fe.yield_table import YieldTable
+from forgerl.material.yield_table import YieldTable
+from forgerl.process import ProcessFailure
 
 
 @dataclass(frozen=True)
@@ -79,8 +80,9 @@ ARMIJO_SLOPE = 1e-4
 """Fraction of the linearised residual decrease a damped Newton step must achieve (Armijo condition)."""
 
 
-class FESolverError(RuntimeError):
-    """An increment did not converge after all cut-backs; carries the state it failed in.
+class FESolverError(ProcessFailure):
+    """An increment did not converge after all cut-backs; carries the state it failed in. A
+    ``forgerl.process.ProcessFailure``, so the episode loop ends the episode without knowing the FE.
 
     :param time_s: process time of the last committed state (s).
     :param displacement_mm: die displacement of the last committed state (mm).

@@ -7,8 +7,14 @@ import argparse
 from forgerl.cli import Command, Figures, positive_int
 from forgerl.errors import InputError
 from forgerl.process import GEOMETRIES, geometry_by_name
+from forgerl.registry import Registry
 
-TARGETS = ("fe", "dataset")
+BENCHMARKS = Registry(
+    "benchmark", {"fe": "forgerl.fe.bench:bench_fe", "dataset": "forgerl.dataset.bench:bench_dataset"}
+)
+"""The benchmark of each target, imported when it runs (the core names the FE without importing it)."""
+
+TARGETS = BENCHMARKS.names()
 
 
 def _configure(p: argparse.ArgumentParser) -> None:
@@ -24,16 +30,13 @@ def _configure(p: argparse.ArgumentParser) -> None:
 def _run(args: argparse.Namespace) -> Figures:
     geometry = geometry_by_name(args.geometry)
     if args.target == "fe":
-        from forgerl.fe.bench import bench_fe
-
-        return bench_fe(geometry, args.mesh, args.repeats, args.seed)
-    from forgerl.dataset.bench import bench_dataset
+        return BENCHMARKS.factory("fe")(geometry, args.mesh, args.repeats, args.seed)
     from forgerl.dataset.engine import check_workers
 
     check_workers(args.workers)
     if args.workers < 2:
         raise InputError(f"--workers {args.workers} is not allowed for the comparison with 1 worker; it must be ≥ 2")
-    return bench_dataset(geometry.name, args.episodes, args.workers, args.mesh, args.seed)
+    return BENCHMARKS.factory("dataset")(geometry.name, args.episodes, args.workers, args.mesh, args.seed)
 
 
 def _summary(figures: Figures) -> str:

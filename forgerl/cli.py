@@ -12,7 +12,7 @@ import argparse
 import importlib
 import json
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, NoReturn
 
@@ -51,8 +51,82 @@ def positive_int(text: str) -> int:
     return value
 
 
+def add_backend_arguments(p: argparse.ArgumentParser, default: str = "fe") -> None:
+    """``--backend NAME``, repeatable ``--backend-arg KEY=VALUE`` and ``--mesh`` (short for ``--backend-arg
+    mesh=NRxNZ``), read back by ``backend_from_args``."""
+    from forgerl.registry import BACKENDS
+
+    p.add_argument("--backend", default=default, help=f"one of: {', '.join(BACKENDS.names())} (default {default})")
+    p.add_argument("--backend-arg", action="append", metavar="KEY=VALUE", dest="backend_args",
+                   help="keyword argument of the backend's factory (repeatable), e.g. friction=0.2, stress_factor=1.1")
+    p.add_argument("--mesh", metavar="NRxNZ", help="FE mesh (default: 20x32 cylinder, 96x16 bone)")
+
+
+def _with_shorthands(kwargs: dict[str, Any], shorthands: Mapping[str, Any], flag: str) -> dict[str, Any]:
+    """``kwargs`` with the values of dedicated flags (argument name → value, None: not given) added; a value
+    given both ways is an InputError."""
+    for key, value in shorthands.items():
+        if value is None:
+            continue
+        if key in kwargs:
+            raise InputError(f"{key} is given twice: by its own flag ({value!r}) and by {flag} ({kwargs[key]!r})")
+        kwargs[key] = value
+    return kwargs
+
+
+def backend_from_args(
+    args: argparse.Namespace, shorthands: Mapping[str, Any] | None = None
+) -> tuple[str, dict[str, Any]]:
+    """The backend name and keyword arguments of ``add_backend_arguments``, checked against the registry.
+
+    :param shorthands: factory arguments given by a command's own flags (name → value, None: not given).
+    """
+    from forgerl.registry import BACKENDS, parse_arguments
+
+    given = {"mesh": args.mesh, **(shorthands or {})}
+    kwargs = _with_shorthands(parse_arguments(args.backend_args, "--backend-arg"), given, "--backend-arg")
+    BACKENDS.check(args.backend, kwargs)
+    return args.backend, kwargs
+
+
+def add_controller_arguments(p: argparse.ArgumentParser, required: bool = True) -> None:
+    """``--controller NAME`` and repeatable ``--controller-arg KEY=VALUE``, read by ``controller_from_args``."""
+    from forgerl.registry import CONTROLLERS
+
+    p.add_argument("--controller", required=required,
+                   help=f"one of: {', '.join(CONTROLLERS.names())} (privileged-pid reads σ: a best-case reference, "
+                        "not a press)")
+    p.add_argument("--controller-arg", action="append", metavar="KEY=VALUE", dest="controller_args",
+                   help="keyword argument of the controller's factory (repeatable), e.g. kp=0.5, rate_per_s=0.002")
+
+
+def controller_from_args(
+    args: argparse.Namespace, shorthands: Mapping[str, Any] | None = None
+) -> tuple[str | None, dict[str, Any]]:
+    """The controller name and keyword arguments of ``add_controller_arguments``, checked against the registry.
+
+    :param shorthands: factory arguments given by a command's own flags (name → value, None: not given).
+    """
+    from forgerl.registry import CONTROLLERS, parse_arguments
+
+    parsed = parse_arguments(args.controller_args, "--controller-arg")
+    kwargs = _with_shorthands(parsed, shorthands or {}, "--controller-arg")
+    if args.controller is None:
+        if kwargs:
+            raise InputError(f"--controller-arg {', '.join(kwargs)} needs a --controller")
+        return None, kwargs
+    CONTROLLERS.check(args.controller, kwargs)
+    return args.controller, kwargs
+
+
 # Each stage lists its subcommands in a module-level COMMANDS; the CLI only collects them.
-COMMAND_MODULES = ("forgerl.fe.commands", "forgerl.dataset.commands", "forgerl.rl.commands", "forgerl.benchmarks")
+COMMAND_MODULES = (
+    "forgerl.material.commands",
+    "forgerl.fe.commands",
+    "forgerl.dataset.commands",
+    "forgerl.rl.commands",
+    "forgerl.benchmarks",
+)
 
 
 class _Parser(argparse.ArgumentParser):

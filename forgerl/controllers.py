@@ -1,6 +1,8 @@
-"""Baseline controllers (the Controller seam), shared by the evaluation and the dataset generator.
+"""Baseline controllers (the Controller seam), shared by the evaluation, the dataset generator and
+``forgerl simulate``; built by name and keyword arguments through ``forgerl.registry.CONTROLLERS``.
 
 - ``ConstantStrainRate``: holds the global strain rate at 0.0013 1/s (SPEC §7's 615 s reference).
+- ``ConstantVelocity``: one die velocity for the whole stroke (an open-loop program of ``forgerl simulate``).
 - ``FixedProfileController``: the paper's open-loop acceleration profile (cylinder logistic, bone with reset, SPEC §3).
 - ``PID`` on the measurable stress estimate σ̂ = F/A(d), A from volume conservation (``stress="estimate"``):
   what a press with a load cell and a stroke sensor can run.
@@ -20,7 +22,7 @@ the integral up. The new velocity is ε̇_{k+1} times the mid-interval height, a
 slow-down to the press limit only makes it smaller, so the PID never stops or reverses the press.
 
 Tuning (done once, ``tune_pid``): on the cylinder with the homogeneous process
-(``forgerl.fe.homogeneous``) and the material model without roughness (``base_surface``) at the median
+(``forgerl.material.homogeneous``) and the material model without roughness (``base_surface``) at the median
 scale λ = 1.115 (where the goal stress is defined) and the two ends of the training range (0.95, 1.28),
 the grid ``PID_TUNING_GRID`` (Kp ∈ {0, 0.5, 1, 2, 3}, Ki ∈ {0.1, 0.3, 0.5, 1}, Kd ∈ {0, 0.25}) is ranked
 by the mean episode reward over the three surfaces (the paper's reward, SPEC §5), ties broken by the
@@ -38,11 +40,10 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from forgerl.controller import Controller
 from forgerl.errors import InputError
 from forgerl.process import (
     CONTROL_INTERVAL_S,
@@ -50,39 +51,82 @@ from forgerl.process import (
     INITIAL_STRAIN_RATE,
     Geometry,
     Measurement,
+    PressMeasurement,
+    check_die_velocity,
 )
 
 if TYPE_CHECKING:
-    from forgerl.fe.profiles import FixedProfile
+    from forgerl.material.profiles import FixedProfile
 
 
-def _mid_interval_height_mm(geometry: Geometry, m: Measurement) -> float:
+def _mid_interval_height_mm(geometry: Geometry, m: PressMeasurement) -> float:
     """Half-height (mm) half an interval ahead at the current velocity: the height the next interval's
     strain rate is computed on."""
     return geometry.half_height_mm - m.displacement_mm - 0.5 * m.die_velocity_mm_s * CONTROL_INTERVAL_S
 
 
+def constant_rate_velocity_mm_s(geometry: Geometry, displacement_mm: float, rate_per_s: float) -> float:
+    """The die velocity (mm/s) that runs one control interval from this displacement (mm) at the global true
+    strain rate ``rate_per_s`` (1/s): v = ε̇·(h − v·Δt/2), i.e. v = ε̇·h / (1 + ε̇·Δt/2) with h = H − d, so the
+    rate is that of the interval's mid-height, exact to second order in ε̇·Δt: the one constant-rate rule."""
+    height = geometry.half_height_mm - displacement_mm
+    return rate_per_s * height / (1.0 + 0.5 * rate_per_s * CONTROL_INTERVAL_S)
+
+
+def _positive(name: str, value: float) -> float:
+    """A controller argument that must be a finite number > 0; InputError naming it otherwise."""
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
+        raise InputError(f"{name} {value!r} is not allowed; it must be a finite number > 0")
+    return float(value)
+
+
 class ConstantStrainRate:
-    """Keeps the global strain rate at ``rate_per_s`` (default 0.0013 1/s): v = ε̇·h at mid-interval."""
+    """Keeps the global strain rate at ``rate_per_s`` (``constant_rate_velocity_mm_s``).
+
+    :param rate_per_s: global true strain rate (1/s, > 0); the paper's 0.0013 1/s by default.
+    """
 
     privileged = False
 
     def __init__(self, rate_per_s: float = INITIAL_STRAIN_RATE) -> None:
         self.name = "constant-rate"
-        self.rate_per_s = rate_per_s
+        self.rate_per_s = _positive("rate_per_s", rate_per_s)
         self._geometry: Geometry | None = None
 
     def reset(self, geometry: Geometry) -> None:
         self._geometry = geometry
 
-    def act(self, history: Sequence[Measurement]) -> float:
+    def act(self, history: Sequence[PressMeasurement]) -> float:
         assert self._geometry is not None, "reset() first"
         m = history[-1]
-        return self.rate_per_s * _mid_interval_height_mm(self._geometry, m) - m.die_velocity_mm_s
+        return constant_rate_velocity_mm_s(self._geometry, m.displacement_mm, self.rate_per_s) - m.die_velocity_mm_s
+
+
+class ConstantVelocity:
+    """One die velocity for the whole stroke.
+
+    :param velocity_mm_s: die velocity (mm/s, > 0); None: the geometry's initial velocity (0.0013 1/s on the
+        initial height).
+    """
+
+    privileged = False
+
+    def __init__(self, velocity_mm_s: float | None = None) -> None:
+        if velocity_mm_s is not None:
+            check_die_velocity(velocity_mm_s)
+        self.name = "constant-velocity"
+        self.velocity_mm_s = velocity_mm_s
+        self._target = 0.0
+
+    def reset(self, geometry: Geometry) -> None:
+        self._target = geometry.initial_velocity_mm_s if self.velocity_mm_s is None else self.velocity_mm_s
+
+    def act(self, history: Sequence[PressMeasurement]) -> float:
+        return self._target - history[-1].die_velocity_mm_s
 
 
 class FixedProfileController:
-    """The paper's fixed acceleration profile (``forgerl.fe.profiles.fixed_profile``: the logistic on the
+    """The paper's fixed acceleration profile (``forgerl.material.profiles.fixed_profile``: the logistic on the
     cylinder, the logistic with a reset on the bone), open loop in time.
 
     Each interval takes the profile's velocity at the interval's midpoint, so the displacement of an
@@ -96,11 +140,11 @@ class FixedProfileController:
         self._profile: FixedProfile | None = None
 
     def reset(self, geometry: Geometry) -> None:
-        from forgerl.fe.profiles import fixed_profile
+        from forgerl.material.profiles import fixed_profile
 
         self._profile = fixed_profile(geometry)
 
-    def act(self, history: Sequence[Measurement]) -> float:
+    def act(self, history: Sequence[PressMeasurement]) -> float:
         assert self._profile is not None, "reset() first"
         m = history[-1]
         return float(self._profile.die_velocity_at_time(m.time_s + 0.5 * CONTROL_INTERVAL_S)) - m.die_velocity_mm_s
@@ -131,11 +175,10 @@ PRIVILEGED_PID_GAINS = PIDGains(kp=1.0, ki=1.0, kd=0.0)
 """Gains of the privileged PID on σ, from ``tune_pid`` (module docstring)."""
 
 
-def stress_estimate_mpa(geometry: Geometry, m: Measurement) -> float:
-    """Measurable stress estimate σ̂ = F/A(d) (MPa): die force over the homogeneous contact area."""
-    from forgerl.fe.homogeneous import nominal_contact_area_mm2
-
-    return m.force_n / nominal_contact_area_mm2(geometry, m.displacement_mm)
+def stress_estimate_mpa(geometry: Geometry, m: PressMeasurement) -> float:
+    """Measurable stress estimate σ̂ = F/A(d) (MPa): die force over the homogeneous contact area
+    (``Geometry.nominal_area_mm2``)."""
+    return m.force_n / geometry.nominal_area_mm2(m.displacement_mm)
 
 
 class PID:
@@ -169,11 +212,12 @@ class PID:
         self._geometry = geometry
         self._errors = [0.0, 0.0]
 
-    def act(self, history: Sequence[Measurement]) -> float:
+    def act(self, history: Sequence[PressMeasurement] | Sequence[Measurement]) -> float:
+        """Δv (mm/s); a privileged PID is handed full ``Measurement``s (``run_episode``) and reads σ."""
         g = self._geometry
         assert g is not None, "reset() first"
         m = history[-1]
-        measured = m.element_stress_mpa if self.privileged else stress_estimate_mpa(g, m)
+        measured = m.element_stress_mpa if self.privileged else stress_estimate_mpa(g, m)  # type: ignore[union-attr]
         error = (self.goal_mpa - measured) / self.goal_mpa
         e1, e2 = self._errors
         step = self.gains.kp * (error - e1) + self.gains.ki * error + self.gains.kd * (error - 2 * e1 + e2)
@@ -182,22 +226,21 @@ class PID:
         return rate * math.exp(step) * _mid_interval_height_mm(g, m) - m.die_velocity_mm_s
 
 
-CONTROLLERS: dict[str, Callable[[], Controller]] = {
-    "constant-rate": ConstantStrainRate,
-    "fixed": FixedProfileController,
-    "pid": lambda: PID(PID_GAINS, "estimate"),
-    "privileged-pid": lambda: PID(PRIVILEGED_PID_GAINS, "element"),
-}
-"""Baseline controllers by name; ``privileged-pid`` is the best-case reference (reads σ)."""
+def press_pid(kp: float = PID_GAINS.kp, ki: float = PID_GAINS.ki, kd: float = PID_GAINS.kd,
+              goal_mpa: float = GOAL_STRESS_MPA) -> PID:
+    """The press PID on σ̂ = F/A(d) (registry entry ``pid``); gains default to the tuned ``PID_GAINS``.
+
+    :param kp: proportional gain. :param ki: integral gain. :param kd: derivative gain (all ≥ 0).
+    :param goal_mpa: target stress (MPa).
+    """
+    return PID(PIDGains(kp, ki, kd), "estimate", _positive("goal_mpa", goal_mpa))
 
 
-def controller_by_name(name: str) -> Controller:
-    """A fresh baseline controller; raises InputError naming the allowed ones."""
-    try:
-        factory = CONTROLLERS[name]
-    except KeyError:
-        raise InputError(f"unknown controller {name!r}; allowed: {', '.join(CONTROLLERS)}") from None
-    return factory()
+def privileged_pid(kp: float = PRIVILEGED_PID_GAINS.kp, ki: float = PRIVILEGED_PID_GAINS.ki,
+                   kd: float = PRIVILEGED_PID_GAINS.kd, goal_mpa: float = GOAL_STRESS_MPA) -> PID:
+    """The privileged PID on σ (registry entry ``privileged-pid``: a best-case reference, no press can run it);
+    gains default to the tuned ``PRIVILEGED_PID_GAINS``. Arguments as ``press_pid``."""
+    return PID(PIDGains(kp, ki, kd), "element", _positive("goal_mpa", goal_mpa))
 
 
 PID_TUNING_GRID = {"kp": (0.0, 0.5, 1.0, 2.0, 3.0), "ki": (0.1, 0.3, 0.5, 1.0), "kd": (0.0, 0.25)}
@@ -217,11 +260,12 @@ def tune_pid(
     :param grid: the gains to try, every combination of ``kp``, ``ki`` and ``kd``.
     :returns: (gains, mean episode reward, mean total variation of v in mm/s), best first.
     """
-    from forgerl.episode import SURFACE_STRAIN_MAX, make_process, run_episode
-    from forgerl.fe.surface import base_surface
+    from forgerl.episode import run_episode
+    from forgerl.material.surface import base_surface
+    from forgerl.registry import make_process
 
     process = make_process(geometry, "homogeneous")
-    surfaces = [base_surface(SURFACE_STRAIN_MAX[geometry.name], scale) for scale in PID_TUNING_SCALES]
+    surfaces = [base_surface(geometry.surface_strain_max, scale) for scale in PID_TUNING_SCALES]
     ranked = []
     for kp, ki, kd in itertools.product(grid["kp"], grid["ki"], grid["kd"]):
         gains = PIDGains(kp, ki, kd)

@@ -1,80 +1,53 @@
 """One episode of a Controller on a Process: the loop shared by the env, the evaluation and the dataset.
 
-Everything an episode needs beyond the two seams lives here once: which Process a backend name means,
-which surface a seed means, how an action becomes the next die velocity (the press limit), what one
-control interval does (``transition``: reward, termination, a failed FE solve), and the record of what
-happened (``Trajectory``).
+Everything an episode needs beyond the two seams lives here once: which surface a seed means, how an
+action becomes the next die velocity (the press limit), what one control interval does (``transition``:
+reward, termination, a failed Process), what a controller may see (``run_episode``: a controller that is not
+privileged is handed ``PressMeasurement``s, without σ and without the Process's ``info``), and the record of
+what happened (``Trajectory``). Backends and controllers are built by name in ``forgerl.registry``; nothing
+here imports the FE.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from forgerl.controller import Controller
-from forgerl.errors import InputError
 from forgerl.process import (
     CONTROL_INTERVAL_S,
     NEGATIVE_VELOCITY_REWARD,
     Geometry,
     Measurement,
+    PressMeasurement,
     Process,
+    ProcessFailure,
     reward,
     terminated,
 )
 
 if TYPE_CHECKING:
-    from forgerl.fe.surface import FlowStressSurface
+    from forgerl.material.surface import FlowStressSurface
 
-BACKENDS = ("fe", "homogeneous")
-"""Process back-ends by name: the implicit FE (``FEProcess``) and the analytic ``HomogeneousProcess``."""
-
-SURFACE_STRAIN_MAX = {"cylinder": 1.6, "bone": 1.6}
-"""Upper strain (true strain) of the surface drawn for each geometry. Local plastic strains exceed the global
-one: at the cylinder's 0.8 global strain the centre element reaches ε̄p ≈ 1.0 and the die-edge corner ≈ 1.6,
-so both tables reach 1.6, where the material model is defined (SPEC §1); beyond it the solver holds the
-last value."""
-
-MAX_EPISODE_STEPS = {"cylinder": 2000, "bone": 4000}
-"""Step limit per episode: ≈ 3× the constant-0.0013-1/s time to the stroke (615 s cylinder, 1222 s bone),
-so only a controller that stalls the press is cut off (status ``truncated``)."""
-
-FE_FAILURE_REWARD = NEGATIVE_VELOCITY_REWARD
-"""Reward of the interval whose FE solve failed (the episode then ends). Failures come from extreme
-velocity paths (distorted elements, no Newton convergence), so they are penalised like leaving the
-feasible set: −1000, as for a negative die velocity."""
+FAILURE_REWARD = NEGATIVE_VELOCITY_REWARD
+"""Reward of the interval whose Process failed (``ProcessFailure``; the episode then ends). FE failures come
+from extreme velocity paths (distorted elements, no Newton convergence), so they are penalised like leaving
+the feasible set: −1000, as for a negative die velocity."""
 
 STATUSES = ("done", "negative_velocity", "fe_failed", "truncated")
-"""How an episode ended: stroke reached, die velocity below 0, FE solve failed, step limit reached."""
-
-
-def make_process(geometry: Geometry, backend: str, mesh: str | None = None) -> Process:
-    """The Process of a back-end name (``BACKENDS``); the FE is imported only when asked for.
-
-    :param geometry: the press set-up.
-    :param backend: ``"fe"`` or ``"homogeneous"``.
-    :param mesh: FE mesh ``"NRxNZ"`` (None: the geometry's default); the homogeneous process has none.
-    """
-    if backend == "homogeneous":
-        if mesh is not None:
-            raise InputError(f"--mesh {mesh} applies to the fe backend only, not to homogeneous")
-        from forgerl.fe.homogeneous import HomogeneousProcess
-
-        return HomogeneousProcess(geometry)
-    if backend == "fe":
-        from forgerl.fe.process import FEProcess, FESettings
-
-        return FEProcess(geometry, FESettings(mesh=mesh))
-    raise InputError(f"unknown backend {backend!r}; allowed: {', '.join(BACKENDS)}")
+"""How an episode ended: stroke reached, die velocity below 0, the Process failed (``fe_failed``, the name the
+datasets store), step limit reached."""
 
 
 def draw_surface(geometry: Geometry, seed: int, scale: float | None = None) -> FlowStressSurface:
     """The synthetic surface of one integer seed (SPEC §2); ``scale`` fixes λ_global instead of drawing it."""
-    from forgerl.fe.surface import synthetic_surface
+    from forgerl.material.surface import synthetic_surface
 
-    return synthetic_surface(seed, scale=scale, strain_max=SURFACE_STRAIN_MAX[geometry.name])
+    return synthetic_surface(seed, scale=scale, strain_max=geometry.surface_strain_max)
 
 
 def limited_change(geometry: Geometry, velocity_change_mm_s: float) -> float:
@@ -102,9 +75,9 @@ class Transition:
 
     :param measurement: the measurement at the end of the interval; None when the FE solve failed.
     :param velocity_change_mm_s: Δv applied (mm/s, after the press limit).
-    :param reward: the interval's reward (SPEC §5), ``FE_FAILURE_REWARD`` for a failed solve.
+    :param reward: the interval's reward (SPEC §5), ``FAILURE_REWARD`` for a failed Process.
     :param status: None while the episode goes on, else ``done``, ``negative_velocity`` or ``fe_failed``.
-    :param reason: the solver's message when it failed, empty otherwise.
+    :param reason: the Process's message when it failed, empty otherwise.
     """
 
     measurement: Measurement | None
@@ -114,23 +87,24 @@ class Transition:
     reason: str = ""
 
 
-def transition(process: Process, current: Measurement, velocity_change_mm_s: float) -> Transition:
+def transition(
+    process: Process, current: Measurement, velocity_change_mm_s: float, *, press_limit: bool = True
+) -> Transition:
     """Run one control interval from ``current`` with this requested Δv (mm/s).
 
-    A failed FE solve (``forgerl.fe.solver.FESolverError``) is part of the contract: it ends the episode
-    with ``FE_FAILURE_REWARD``; any other error propagates.
+    A Process that cannot run the interval (``forgerl.process.ProcessFailure``, e.g. the FE's
+    ``FESolverError``) is part of the contract: it ends the episode with ``FAILURE_REWARD``; any other error
+    propagates.
+
+    :param press_limit: clip Δv to the press limit (``limited_change``); False only for open-loop programs that
+        set the velocity directly (``forgerl simulate``), which no press controller may do.
     """
-    change = limited_change(process.geometry, velocity_change_mm_s)
+    change = limited_change(process.geometry, velocity_change_mm_s) if press_limit else float(velocity_change_mm_s)
     velocity = current.die_velocity_mm_s + change
     try:
         measurement = process.step(velocity) if velocity > 0.0 else _idle(current, velocity)
-    except Exception as error:
-        # Imported only here: the analytic back-end runs without loading the FE solver (and Numba).
-        from forgerl.fe.solver import FESolverError
-
-        if not isinstance(error, FESolverError):
-            raise
-        return Transition(None, change, FE_FAILURE_REWARD, "fe_failed", f"{type(error).__name__}: {error}")
+    except ProcessFailure as error:
+        return Transition(None, change, FAILURE_REWARD, "fe_failed", f"{type(error).__name__}: {error}")
     status = None
     if terminated(measurement):
         status = "done" if measurement.done else "negative_velocity"
@@ -153,7 +127,7 @@ class Trajectory:
         intervals run when the last one failed.
     :param rewards: reward of each interval (SPEC §5), including that of a failed one.
     :param status: one of ``STATUSES``.
-    :param reason: why the episode failed (the solver's message), empty otherwise.
+    :param reason: why the episode failed (the Process's message), empty otherwise.
     """
 
     geometry: Geometry
@@ -199,31 +173,47 @@ def run_episode(
     controller: Controller,
     surface: FlowStressSurface,
     max_steps: int | None = None,
+    *,
+    press_limit: bool = True,
+    on_interval: Callable[[Measurement], None] | None = None,
 ) -> Trajectory:
     """Run the controller on the process over one surface until the episode ends.
 
+    Fair information by construction: a controller that is not ``privileged`` is handed the history as
+    ``PressMeasurement``s (t, F, v, d, done), so it cannot read σ or the Process's ``info``; a privileged one
+    gets the full ``Measurement``s.
+
     :param process: the press (FE, homogeneous or surrogate).
     :param controller: chooses Δv (mm/s) from the measurements so far.
-    :param surface: the episode's flow-stress surface.
-    :param max_steps: step limit; defaults to ``MAX_EPISODE_STEPS`` of the geometry.
+    :param surface: the episode's flow-stress surface (None only for a Process that replaces it, such as the
+        FE with a flow curve).
+    :param max_steps: step limit; defaults to the geometry's ``max_episode_steps``.
+    :param press_limit: clip every Δv to the press limit (see ``transition``).
+    :param on_interval: called with each interval's measurement as it arrives (progress bars).
     """
     geometry = process.geometry
-    limit = MAX_EPISODE_STEPS[geometry.name] if max_steps is None else max_steps
+    limit = geometry.max_episode_steps if max_steps is None else max_steps
     trajectory = Trajectory(
         geometry=geometry,
         controller=controller.name,
         privileged=controller.privileged,
-        surface_seed=-1 if surface.seed is None else int(surface.seed),
-        global_scale=float(surface.global_scale),
+        surface_seed=-1 if surface is None or surface.seed is None else int(surface.seed),
+        global_scale=math.nan if surface is None else float(surface.global_scale),
     )
     controller.reset(geometry)
     trajectory.measurements.append(process.reset(surface))
+    seen: list[Measurement] | list[PressMeasurement]
+    seen = trajectory.measurements if controller.privileged else [trajectory.measurements[0].press()]
     while len(trajectory.rewards) < limit:
-        step = transition(process, trajectory.measurements[-1], controller.act(trajectory.measurements))
+        step = transition(process, trajectory.measurements[-1], controller.act(seen), press_limit=press_limit)
         trajectory.velocity_changes.append(step.velocity_change_mm_s)
         trajectory.rewards.append(step.reward)
         if step.measurement is not None:
             trajectory.measurements.append(step.measurement)
+            if not controller.privileged:
+                seen.append(step.measurement.press())
+            if on_interval is not None:
+                on_interval(step.measurement)
         if step.status is not None:
             trajectory.status, trajectory.reason = step.status, step.reason
             break

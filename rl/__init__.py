@@ -1,13 +1,14 @@
 """Gymnasium environment, evaluation of controllers and (later) DDPG training.
 
 Importing the package registers ``forgerl/CylinderCompression-v0`` and ``forgerl/BoneCompression-v0``;
-``gymnasium.make`` takes ``backend="fe"`` (default) or ``backend="homogeneous"``, and ``mesh="NRxNZ"`` for
-the FE (``forgerl.rl.env.CompressionEnv``).
+``gymnasium.make`` takes a backend name of ``forgerl.registry.BACKENDS`` (``backend="fe"``, the default, or
+``"homogeneous"``) and its keyword arguments (``backend_kwargs={"mesh": "10x16"}``), see
+``forgerl.rl.env.CompressionEnv``.
 """
 
 import gymnasium as gym
 
-from forgerl.episode import MAX_EPISODE_STEPS
+from forgerl.process import geometry_by_name
 
 for _id, _geometry in (("forgerl/CylinderCompression-v0", "cylinder"), ("forgerl/BoneCompression-v0", "bone")):
     if _id not in gym.registry:
@@ -15,5 +16,5 @@ for _id, _geometry in (("forgerl/CylinderCompression-v0", "cylinder"), ("forgerl
             id=_id,
             entry_point="forgerl.rl.env:CompressionEnv",
             kwargs={"geometry": _geometry},
-            max_episode_steps=MAX_EPISODE_STEPS[_geometry],
+            max_episode_steps=geometry_by_name(_geometry).max_episode_steps,
         )

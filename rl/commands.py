@@ -8,8 +8,13 @@ import math
 from pathlib import Path
 from typing import Any
 
-from forgerl.cli import Command
-from forgerl.episode import BACKENDS
+from forgerl.cli import (
+    Command,
+    add_backend_arguments,
+    add_controller_arguments,
+    backend_from_args,
+    controller_from_args,
+)
 from forgerl.errors import InputError
 from forgerl.process import GEOMETRIES
 
@@ -25,22 +30,16 @@ def _scales(text: str) -> list[float]:
 
 
 def _configure(p: argparse.ArgumentParser) -> None:
-    from forgerl.controllers import CONTROLLERS
-    from forgerl.fe.surface import TEST_SCALES
+    from forgerl.material.surface import TEST_SCALES
 
     p.add_argument("--geometry", required=True, help=f"one of: {', '.join(GEOMETRIES)}")
-    p.add_argument(
-        "--controller",
-        required=True,
-        help=f"one of: {', '.join(CONTROLLERS)} (privileged-pid reads σ: a best-case reference, not a press)",
-    )
+    add_controller_arguments(p)
     p.add_argument(
         "--scales",
         default=",".join(str(x) for x in TEST_SCALES),
         help="comma-separated λ_global of the test surfaces (default: the paper's five)",
     )
-    p.add_argument("--backend", default="fe", help=f"one of: {', '.join(BACKENDS)} (default fe)")
-    p.add_argument("--mesh", metavar="NRxNZ", help="FE mesh (default: 20x32 cylinder, 96x16 bone)")
+    add_backend_arguments(p)
     p.add_argument("--workers", type=int, default=1, help="episodes run in parallel (default 1)")
     p.add_argument("--plot", type=Path, metavar="DIR", help="write the paper's figures and the figures' JSON into DIR")
 
@@ -50,17 +49,27 @@ def _run(args: argparse.Namespace) -> dict[str, Any]:
     from forgerl.rl.metrics import summarise
 
     scales = _scales(args.scales)
+    backend, backend_kwargs = backend_from_args(args)
+    controller, controller_kwargs = controller_from_args(args)
     trajectories = evaluate(
         args.geometry,
-        args.controller,
+        controller,
         scales,
-        backend=args.backend,
-        mesh=args.mesh,
+        controller_kwargs=controller_kwargs,
+        backend=backend,
+        backend_kwargs=backend_kwargs,
         seed=args.seed,
         workers=args.workers,
         progress=not args.json,
     )
-    figures = {"backend": args.backend, "mesh": args.mesh, "seed": args.seed, "scales": scales}
+    figures = {
+        "backend": backend,
+        "backend_kwargs": backend_kwargs,
+        "controller_kwargs": controller_kwargs,
+        "mesh": backend_kwargs.get("mesh"),
+        "seed": args.seed,
+        "scales": scales,
+    }
     figures.update(summarise(trajectories))
     if args.plot is not None:
         figures["plots"] = plot_evaluation(trajectories, args.plot)
@@ -97,7 +106,7 @@ def _summary(figures: dict[str, Any]) -> str:
 COMMANDS = [
     Command(
         "evaluate",
-        "run a baseline controller on the test surfaces and report the comparison figures",
+        "run a controller on the test surfaces and report the comparison figures",
         _configure,
         _run,
         _summary,

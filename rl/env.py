@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from forgerl.episode import draw_surface, make_process, transition
+from forgerl.episode import draw_surface, transition
 from forgerl.errors import InputError
 from forgerl.process import Geometry, Measurement, Process, geometry_by_name, scaled_observation
+from forgerl.registry import make_process
 
 
 class CompressionEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -38,8 +40,8 @@ class CompressionEnv(gym.Env[np.ndarray, np.ndarray]):
     ## Rewards
 
     Paper Eq. 20 (`forgerl.process.reward`) on Δσ = σ − 61 MPa: +3 for |Δσ| ≤ 2, +1 for 2 < |Δσ| ≤ 5,
-    0 for Δσ < −5, −30 for Δσ > 5; −1000 when the die velocity turns negative. A failed FE solve gives
-    `forgerl.episode.FE_FAILURE_REWARD` (−1000).
+    0 for Δσ < −5, −30 for Δσ > 5; −1000 when the die velocity turns negative. A failed Process
+    (`forgerl.process.ProcessFailure`, e.g. an FE solve) gives `forgerl.episode.FAILURE_REWARD` (−1000).
 
     ## Starting State
 
@@ -56,14 +58,15 @@ class CompressionEnv(gym.Env[np.ndarray, np.ndarray]):
 
     ## Arguments
 
-    `gymnasium.make("forgerl/CylinderCompression-v0", backend="fe")` (or `forgerl/BoneCompression-v0`)
-    after `import forgerl.rl`, which registers both ids; `gymnasium.make("forgerl.rl:forgerl/...")` imports
-    it on the way:
+    `gymnasium.make("forgerl/CylinderCompression-v0", backend="fe", backend_kwargs={"mesh": "10x16"})` (or
+    `forgerl/BoneCompression-v0`) after `import forgerl.rl`, which registers both ids;
+    `gymnasium.make("forgerl.rl:forgerl/...")` imports it on the way:
 
-    - `backend`: `"fe"` (default, `forgerl.fe.process.FEProcess`) or `"homogeneous"` (the analytic
-      stand-in `forgerl.fe.homogeneous.HomogeneousProcess`).
-    - `mesh`: FE mesh `"NRxNZ"` (default: the geometry's, 20x32 cylinder, 96x16 bone).
-    - `process`: any object implementing the Process seam; overrides `backend` (e.g. a surrogate).
+    - `backend`: a name of `forgerl.registry.BACKENDS`: `"fe"` (default, the implicit FE) or `"homogeneous"`
+      (the analytic stand-in), or any backend registered later (a surrogate).
+    - `backend_kwargs`: the backend factory's keyword arguments, e.g. the FE's `mesh` (`"NRxNZ"`, default
+      the geometry's: 20x32 cylinder, 96x16 bone) and `friction`, the homogeneous `stress_factor`.
+    - `process`: any object implementing the Process seam; overrides `backend` (tests).
 
     `info` of every reset and step: `sigma_mpa` (element stress), `time_s`, `force_n`,
     `die_velocity_mm_s`, `displacement_mm`, `global_scale`, `surface_seed`, `fe_failed`, and the
@@ -77,10 +80,14 @@ class CompressionEnv(gym.Env[np.ndarray, np.ndarray]):
     metadata = {"render_modes": []}
 
     def __init__(
-        self, geometry: str | Geometry, backend: str = "fe", mesh: str | None = None, process: Process | None = None
+        self,
+        geometry: str | Geometry,
+        backend: str = "fe",
+        backend_kwargs: Mapping[str, Any] | None = None,
+        process: Process | None = None,
     ) -> None:
         self.geometry = geometry_by_name(geometry) if isinstance(geometry, str) else geometry
-        self.process = process if process is not None else make_process(self.geometry, backend, mesh)
+        self.process = process if process is not None else make_process(self.geometry, backend, backend_kwargs)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self.observation_space = gym.spaces.Box(-1.0, 10.0, shape=(3,), dtype=np.float32)
         self._measurement: Measurement | None = None

@@ -3,14 +3,15 @@ paper's figures (Figs. 18–20 cylinder, 24–26 bone)."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
-from forgerl.controllers import controller_by_name
 from forgerl.dataset.engine import run_tasks
-from forgerl.episode import Trajectory, draw_surface, make_process, run_episode
+from forgerl.episode import Trajectory, draw_surface, run_episode
 from forgerl.process import GOAL_STRESS_MPA, geometry_by_name
+from forgerl.registry import make_controller, make_process
 
 PAPER_FIGURES = {"cylinder": (18, 19, 20), "bone": (24, 25, 26)}
 """Paper figure numbers per geometry: observations; actions, rewards and stresses; stresses of the fixed
@@ -22,17 +23,19 @@ class EvaluationTask:
     """One episode of an evaluation (picklable for the process pool).
 
     :param geometry: geometry name.
-    :param controller: baseline controller name (``forgerl.controllers.CONTROLLERS``).
-    :param backend: process back-end.
-    :param mesh: FE mesh ``NRxNZ`` (None: the geometry's default).
+    :param controller: controller name (``forgerl.registry.CONTROLLERS``).
+    :param controller_kwargs: its factory's keyword arguments.
+    :param backend: Process backend name (``forgerl.registry.BACKENDS``).
+    :param backend_kwargs: its factory's keyword arguments (the FE's ``mesh``, ...).
     :param surface_seed: seed of the surface's roughness.
     :param scale: λ_global of the surface.
     """
 
     geometry: str
     controller: str
+    controller_kwargs: Mapping[str, Any]
     backend: str
-    mesh: str | None
+    backend_kwargs: Mapping[str, Any]
     surface_seed: int
     scale: float
 
@@ -41,8 +44,8 @@ def run_evaluation_episode(task: EvaluationTask) -> Trajectory:
     """Run one evaluation episode."""
     geometry = geometry_by_name(task.geometry)
     surface = draw_surface(geometry, task.surface_seed, task.scale)
-    process = make_process(geometry, task.backend, task.mesh)
-    return run_episode(process, controller_by_name(task.controller), surface)
+    process = make_process(geometry, task.backend, task.backend_kwargs)
+    return run_episode(process, make_controller(task.controller, task.controller_kwargs), surface)
 
 
 def evaluate(
@@ -50,8 +53,9 @@ def evaluate(
     controller: str,
     scales: Sequence[float],
     *,
+    controller_kwargs: Mapping[str, Any] | None = None,
     backend: str = "fe",
-    mesh: str | None = None,
+    backend_kwargs: Mapping[str, Any] | None = None,
     seed: int = 0,
     workers: int = 1,
     progress: bool = True,
@@ -62,21 +66,26 @@ def evaluate(
     same seed. Everything is checked before the first episode starts.
 
     :param geometry: ``cylinder`` or ``bone``.
-    :param controller: a name of ``forgerl.controllers.CONTROLLERS``.
+    :param controller: a name of ``forgerl.registry.CONTROLLERS``.
     :param scales: λ_global of the surfaces (0.785 … 1.445).
-    :param backend: ``fe`` or ``homogeneous``.
-    :param mesh: FE mesh ``NRxNZ``.
+    :param controller_kwargs: the controller factory's keyword arguments (gains, ...).
+    :param backend: a name of ``forgerl.registry.BACKENDS``.
+    :param backend_kwargs: the backend factory's keyword arguments (the FE's ``mesh``, ...).
     :param seed: seed of the surfaces' roughness.
     :param workers: episodes run in parallel (1 … CPU count).
     :param progress: show a progress bar on stderr.
     """
-    from forgerl.fe.surface import check_scale, surface_seeds
+    from forgerl.material.surface import check_scale, surface_seeds
 
-    make_process(geometry_by_name(geometry), backend, mesh)
-    controller_by_name(controller)
+    backend_kwargs, controller_kwargs = dict(backend_kwargs or {}), dict(controller_kwargs or {})
+    make_process(geometry_by_name(geometry), backend, backend_kwargs)
+    make_controller(controller, controller_kwargs)
     checked = [check_scale(x) for x in scales]
     seeds = surface_seeds(seed, len(checked))
-    tasks = [EvaluationTask(geometry, controller, backend, mesh, s, x) for s, x in zip(seeds, checked, strict=True)]
+    tasks = [
+        EvaluationTask(geometry, controller, controller_kwargs, backend, backend_kwargs, s, x)
+        for s, x in zip(seeds, checked, strict=True)
+    ]
     trajectories: dict[int, Trajectory] = {}
     run_tasks(
         run_evaluation_episode,

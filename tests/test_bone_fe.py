@@ -15,7 +15,7 @@ import pytest
 from forgerl.episode import draw_surface
 from forgerl.fe.bone_mesh import BoneGeometry
 from forgerl.fe.process import FEProcess, FESettings
-from forgerl.fe.profiles import fixed_profile
+from forgerl.material.profiles import fixed_profile
 from forgerl.process import BONE
 
 MESH = "36x6"

@@ -6,35 +6,64 @@ import numpy as np
 import pytest
 
 from forgerl.controllers import (
-    CONTROLLERS,
     PID,
     PID_GAINS,
     PRIVILEGED_PID_GAINS,
     PIDGains,
-    controller_by_name,
     tune_pid,
 )
-from forgerl.episode import draw_surface, make_process, run_episode
+from forgerl.episode import draw_surface, run_episode
 from forgerl.errors import InputError
-from forgerl.fe.surface import base_surface
+from forgerl.material.surface import base_surface
 from forgerl.process import BONE, CYLINDER, GOAL_STRESS_MPA, INITIAL_STRAIN_RATE
+from forgerl.registry import CONTROLLERS, make_controller, make_process
 from forgerl.rl.metrics import episode_metrics, plastic_mask
 
 
-def _run(geometry, name, scale=1.115, seed=3):
+def _run(geometry, name, scale=1.115, seed=3, **kwargs):
     process = make_process(geometry, "homogeneous")
-    return run_episode(process, controller_by_name(name), draw_surface(geometry, seed, scale))
+    return run_episode(process, make_controller(name, kwargs), draw_surface(geometry, seed, scale))
 
 
 def test_names_and_privilege_flags():
-    assert set(CONTROLLERS) == {"constant-rate", "fixed", "pid", "privileged-pid"}
-    for name in CONTROLLERS:
-        c = controller_by_name(name)
+    assert CONTROLLERS.names() == ("constant-rate", "constant-velocity", "fixed", "pid", "privileged-pid")
+    for name in CONTROLLERS.names():
+        c = make_controller(name)
         assert c.name == name
         assert c.privileged == (name == "privileged-pid")
-        assert callable(c.reset) and callable(c.act)
-    with pytest.raises(InputError, match="unknown controller 'ddpg'; allowed: constant-rate, fixed"):
-        controller_by_name("ddpg")
+    with pytest.raises(InputError, match="unknown controller 'ddpg'; allowed: constant-rate, constant-velocity"):
+        make_controller("ddpg")
+
+
+def test_arguments_reach_the_controllers():
+    assert make_controller("pid", {"kp": 0.5, "ki": 2}).gains == PIDGains(0.5, 2.0, 0.0)
+    assert make_controller("privileged-pid").gains == PRIVILEGED_PID_GAINS
+    assert make_controller("pid", {"goal_mpa": 55.0}).goal_mpa == 55.0
+    # A faster constant rate ends sooner: 0.8 strain at 0.0026 1/s in half the time.
+    fast = episode_metrics(_run(CYLINDER, "constant-rate", rate_per_s=0.0026))["processing_time_s"]
+    assert fast == pytest.approx(0.8 / 0.0026, abs=1.5)
+    v = _run(CYLINDER, "constant-velocity", velocity_mm_s=0.01).arrays()["v"]
+    # Ramped up at the press limit (0.003 mm/s per interval), then held.
+    assert v[:2] == pytest.approx([0.0082, 0.01]) and v[1:] == pytest.approx(np.full(v.size - 1, 0.01), abs=1e-15)
+
+
+@pytest.mark.parametrize(
+    "name,kwargs,fragments",
+    [
+        ("pid", {"kq": 1.0}, ["'kq'", "allowed: kp, ki, kd, goal_mpa"]),
+        ("pid", {"kp": "fast"}, ["kp='fast'", "float"]),
+        ("pid", {"kp": True}, ["kp=True"]),
+        ("pid", {"kp": -1.0}, ["≥ 0"]),
+        ("constant-rate", {"rate_per_s": 0.0}, ["rate_per_s 0.0", "> 0"]),
+        ("constant-velocity", {"velocity_mm_s": -0.01}, ["-0.01", "mm/s"]),
+        ("fixed", {"speed": 2.0}, ["'speed'", "allowed: none"]),
+    ],
+)
+def test_bad_controller_arguments_name_what_is_allowed(name, kwargs, fragments):
+    with pytest.raises(InputError) as error:
+        make_controller(name, kwargs)
+    for fragment in fragments:
+        assert fragment in str(error.value)
 
 
 def test_privileged_flag_reaches_the_trajectory():
@@ -46,7 +75,7 @@ def test_constant_rate_holds_0_0013():
     t = _run(CYLINDER, "constant-rate")
     a = t.arrays()
     mid_height = CYLINDER.half_height_mm - a["d"] + 0.5 * a["v"] * a["dt"]
-    assert (a["v"][:-1] / mid_height[:-1]) == pytest.approx(INITIAL_STRAIN_RATE, rel=1e-3)
+    assert (a["v"][:-1] / mid_height[:-1]) == pytest.approx(INITIAL_STRAIN_RATE, rel=1e-12)
     assert episode_metrics(t)["processing_time_s"] == pytest.approx(615.4, abs=1.5)  # SPEC: 615 s
 
 

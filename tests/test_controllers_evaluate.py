@@ -135,7 +135,14 @@ def test_evaluate_command_marks_privileged_on_the_bone(tmp_path):
         (["--geometry", "cylinder", "--controller", "pid", "--scales", "1.0,x"], "--scales"),
         (["--geometry", "cylinder", "--controller", "pid", "--scales", "2.0"], "scale factor 2.0 is out of range"),
         (["--geometry", "cylinder", "--controller", "pid", "--workers", "999"], "--workers must be between 1"),
-        (["--geometry", "cylinder", "--controller", "pid", "--mesh", "6x10"], "applies to the fe backend only"),
+        (["--geometry", "cylinder", "--controller", "pid", "--mesh", "6x10"],
+         "unknown argument 'mesh' for backend homogeneous; allowed: stress_factor"),
+        (["--geometry", "cylinder", "--controller", "pid", "--controller-arg", "kq=1"],
+         "unknown argument 'kq' for controller pid; allowed: kp, ki, kd, goal_mpa"),
+        (["--geometry", "cylinder", "--controller", "pid", "--controller-arg", "kp"], "--controller-arg 'kp' is not"),
+        (["--geometry", "cylinder", "--controller", "pid", "--controller-arg", "kp=fast"], "kp='fast'"),
+        (["--geometry", "cylinder", "--controller", "pid", "--backend-arg", "stress_factor=0"],
+         "stress_factor 0 is not allowed"),
     ],
 )
 def test_evaluate_bad_input(args, fragment):
@@ -146,3 +153,20 @@ def test_evaluate_bad_input(args, fragment):
 def test_evaluate_fe_bad_mesh():
     result = run_cli("evaluate", "--geometry", "cylinder", "--controller", "fixed", "--mesh", "6by10", "--json")
     assert_usage_error(result, "mesh '6by10' does not parse")
+
+
+def test_evaluate_runs_a_backend_and_a_controller_with_arguments():
+    """A surrogate stand-in (the homogeneous process biased by stress_factor) and a PID with other gains, by name
+    and arguments from the command line: the arguments reach both."""
+    common = ("evaluate", "--geometry", "cylinder", "--scales", "1.115", "--backend", "homogeneous")
+    plain = run_json(*common, "--controller", "pid")
+    biased = run_json(*common, "--controller", "pid", "--backend-arg", "stress_factor=1.1")
+    sluggish = run_json(*common, "--controller", "pid", "--controller-arg", "kp=0", "--controller-arg", "ki=0.02")
+    assert biased["backend_kwargs"] == {"stress_factor": 1.1}
+    assert sluggish["controller_kwargs"] == {"kp": 0, "ki": 0.02}
+    plain_row, biased_row, sluggish_row = (f["per_surface"][0] for f in (plain, biased, sluggish))
+    # A 10 % stiffer press model: the PID holds the same σ̂ by pressing ≈ 16 % slower (σ ∝ ε̇^m, m ≈ 0.5,
+    # less the softening).
+    assert biased_row["processing_time_s"] > 1.1 * plain_row["processing_time_s"]
+    # A 15× weaker integral gain cannot follow the softening within the stroke: fewer intervals in the band.
+    assert sluggish_row["share_within_2_mpa"] < 0.5 * plain_row["share_within_2_mpa"]

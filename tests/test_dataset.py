@@ -11,11 +11,12 @@ from forgerl.dataset import storage
 from forgerl.dataset.generate import DatasetConfig, generate
 from forgerl.dataset.loader import episode_arrays, load_dataset, split_by_surface_seed
 from forgerl.dataset.samplers import FAMILY_WEIGHTS, Banded, build_controller, plan_rollout
-from forgerl.episode import FE_FAILURE_REWARD, draw_surface, make_process, run_episode
+from forgerl.episode import FAILURE_REWARD, draw_surface, run_episode
 from forgerl.errors import InputError
-from forgerl.fe.homogeneous import HomogeneousProcess
 from forgerl.fe.solver import FESolverError
+from forgerl.material.homogeneous import HomogeneousProcess
 from forgerl.process import CYLINDER, GOAL_STRESS_MPA
+from forgerl.registry import make_process
 from tests.cli import assert_usage_error, run_cli, run_json
 
 
@@ -166,7 +167,7 @@ def test_failed_rollouts_are_recorded_and_the_run_goes_on(tmp_path, monkeypatch)
             assert row["status"] == "fe_failed" and "no convergence" in row["reason"]
             assert row["intervals"] == 5 and math.isnan(row["processing_time_s"])
             rewards = dataset.intervals["reward"][dataset.intervals["rollout_id"] == row["rollout_id"]]
-            assert row["episode_reward"] == rewards.sum() + FE_FAILURE_REWARD  # the penalty is in the sum
+            assert row["episode_reward"] == rewards.sum() + FAILURE_REWARD  # the penalty is in the sum
     info = run_json("dataset-info", str(tmp_path / "diverging"))
     assert [f["rollout_id"] for f in info["failures"]] == hard
 
@@ -221,6 +222,9 @@ def test_dataset_info_counts_coverage_and_plot(reference, tmp_path):
         (["--episodes", "2", "--engine", "dask"], "unknown engine 'dask'"),
         (["--episodes", "2", "--geometry", "disc"], "unknown geometry 'disc'"),
         (["--episodes", "2", "--backend", "abaqus"], "unknown backend 'abaqus'"),
+        (["--episodes", "2", "--backend-arg", "mesh=6x10"], "unknown argument 'mesh' for backend homogeneous"),
+        (["--episodes", "2", "--controller-arg", "kp=1"], "--controller-arg kp needs a --controller"),
+        (["--episodes", "2", "--controller", "mpc"], "unknown controller 'mpc'"),
         (["--episodes", "2"], "is not empty and holds no dataset manifest"),
     ],
 )
@@ -264,7 +268,8 @@ def test_every_family_runs_inside_the_band_and_the_mix_matches_its_weights():
 
 
 def test_one_fe_rollout_with_a_tiny_mesh(tmp_path):
-    config = DatasetConfig(geometry="cylinder", episodes=1, seed=3, backend="fe", mesh="6x10", shard_size=1)
+    config = DatasetConfig(geometry="cylinder", episodes=1, seed=3, backend="fe", backend_kwargs={"mesh": "6x10"},
+                           shard_size=1)
     figures = generate(config, tmp_path, progress=False)
     row = load_dataset(tmp_path).rollouts[0]
     assert figures["statuses"] == {row["status"]: 1} and row["status"] in ("done", "fe_failed")
@@ -280,3 +285,18 @@ def test_bone_rows_carry_both_group_stresses(tmp_path):
     assert np.isfinite(a["sigma_base"]).all() and np.isfinite(a["sigma_shaft"]).all()
     assert np.array_equal(a["sigma"], np.maximum(a["sigma_base"], a["sigma_shaft"]))  # SPEC §4: the larger one
     assert (a["sigma_shaft"][a["d"] < 11.9] == 0.0).all() and (a["sigma_shaft"][a["d"] > 12.1] > 0.0).all()
+
+
+def test_generate_runs_a_backend_and_a_controller_with_arguments(tmp_path):
+    """``generate-dataset`` by name + arguments: every rollout runs the one controller on the biased stand-in."""
+    out = tmp_path / "pid"
+    figures = run_json("generate-dataset", "--geometry", "cylinder", "--episodes", "2", "--shard-size", "2",
+                       "--backend", "homogeneous", "--backend-arg", "stress_factor=1.1",
+                       "--controller", "pid", "--controller-arg", "goal_mpa=55", "--out", str(out))
+    assert figures["backend_kwargs"] == {"stress_factor": 1.1} and figures["controller"] == "pid"
+    dataset = load_dataset(out)
+    assert {row["family"] for row in dataset.rollouts} == {"pid"}
+    assert json.loads((out / storage.MANIFEST).read_text())["config"]["controller_kwargs"] == {"goal_mpa": 55}
+    # Held at 55 MPa, not at 61 (after the elastic rise and the press-limited approach).
+    sigma = dataset.intervals["sigma"][dataset.intervals["t"] > 100.0]
+    assert np.abs(np.median(sigma) - 55.0) < 2.0

@@ -9,11 +9,11 @@ from gymnasium.utils.env_checker import check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import forgerl.rl  # noqa: F401  (registers the ids)
-from forgerl.episode import FE_FAILURE_REWARD
+from forgerl.episode import FAILURE_REWARD
 from forgerl.errors import InputError
-from forgerl.fe.homogeneous import HomogeneousProcess
 from forgerl.fe.process import FEProcess
 from forgerl.fe.solver import FESolverError
+from forgerl.material.homogeneous import HomogeneousProcess
 from forgerl.process import CYLINDER, NEGATIVE_VELOCITY_REWARD, Measurement, reward, terminated
 from forgerl.rl.env import CompressionEnv
 
@@ -30,7 +30,7 @@ def test_gymnasium_and_sb3_checkers_pass(env_id):
 
 
 def test_checkers_pass_on_the_fe_with_a_tiny_mesh():
-    env = gym.make(IDS[0], backend="fe", mesh="6x10")
+    env = gym.make(IDS[0], backend="fe", backend_kwargs={"mesh": "6x10"})
     assert isinstance(env.unwrapped.process, FEProcess) and env.unwrapped.process.mesh.n_elements == 60
     with warnings.catch_warnings():
         warnings.simplefilter("error")
@@ -43,6 +43,13 @@ def test_registration_carries_backend_and_step_limit(env_id, steps):
     env = gym.make(env_id, backend="homogeneous")
     assert env.spec.max_episode_steps == steps
     assert isinstance(env.unwrapped.process, HomogeneousProcess)
+
+
+def test_the_env_builds_its_backend_by_name_and_arguments():
+    env = gym.make(IDS[0], backend="homogeneous", backend_kwargs={"stress_factor": 1.1})
+    assert env.unwrapped.process.stress_factor == 1.1
+    with pytest.raises(InputError, match="unknown argument 'mesh' for backend homogeneous; allowed: stress_factor"):
+        gym.make(IDS[0], backend="homogeneous", backend_kwargs={"mesh": "6x10"})
 
 
 def _rollout(seed):
@@ -122,7 +129,7 @@ def test_failed_fe_solve_ends_episode_with_penalty():
     env.reset(seed=0)
     obs, r, terminated, truncated, info = env.step(np.array([0.0], np.float32))
     assert info["fe_failed"] is True and "FESolverError" in info["fe_error"]
-    assert r == FE_FAILURE_REWARD and terminated
+    assert r == FAILURE_REWARD and terminated
     assert env.observation_space.contains(obs)
 
 
@@ -134,7 +141,7 @@ def test_unknown_reset_option_is_refused():
 
 def test_fe_episodes_do_not_depend_on_the_episodes_before_them():
     """One FE press serves every episode: a seed replays bit for bit after other episodes ran."""
-    env = gym.make("forgerl/CylinderCompression-v0", backend="fe", mesh="3x4")
+    env = gym.make("forgerl/CylinderCompression-v0", backend="fe", backend_kwargs={"mesh": "3x4"})
 
     def episode(seed):
         obs, _ = env.reset(seed=seed)

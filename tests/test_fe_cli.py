@@ -18,10 +18,10 @@ from forgerl import cli
 from forgerl.errors import InputError
 from forgerl.fe.mesh import parse_mesh_size
 from forgerl.fe.process import FEProcess, FESettings
-from forgerl.fe.profiles import fixed_profile
 from forgerl.fe.simulate import CSV_COLUMNS
 from forgerl.fe.solver import FESolverError, SolverSettings
-from forgerl.fe.yield_table import load_flow_curve_csv, rate_independent_table
+from forgerl.material.profiles import fixed_profile
+from forgerl.material.yield_table import load_flow_curve_csv, rate_independent_table
 from forgerl.process import CYLINDER, INITIAL_STRAIN_RATE, Measurement
 from tests.cli import assert_usage_error, run_cli, run_json
 
@@ -114,6 +114,19 @@ def test_velocity_programs_take_their_processing_time(flat_curve: Path, tmp_path
         np.testing.assert_allclose(rows["v_mm_s"], fixed_profile(CYLINDER).die_velocity_at_time(starts + 0.5))
 
 
+def test_the_press_limit_is_a_flag_of_simulate(flat_curve: Path, tmp_path: Path) -> None:
+    """Programs set v directly; ``--press-limit`` makes the press ramp up at its |Δv| limit instead."""
+    args = ("simulate", *_homogeneous_args(flat_curve), "--controller", "constant-velocity", "--velocity", "0.05")
+    free = run_json(*args, "--csv", str(tmp_path / "free.csv"))
+    limited = run_json(*args, "--press-limit", "--csv", str(tmp_path / "limited.csv"))
+    assert free["press_limit"] is False and limited["press_limit"] is True
+    assert _read_csv(tmp_path / "free.csv")["v_mm_s"][0] == pytest.approx(0.05)
+    ramp = _read_csv(tmp_path / "limited.csv")["v_mm_s"][:3]
+    steps = CYLINDER.max_velocity_change_mm_s * np.arange(1, 4)
+    np.testing.assert_allclose(ramp, CYLINDER.initial_velocity_mm_s + steps)
+    assert limited["processing_time_s"] > free["processing_time_s"]
+
+
 def test_progress_bar_goes_to_stderr_without_json(flat_curve: Path) -> None:
     result = run_cli("simulate", *_homogeneous_args(flat_curve), "--controller", "constant-velocity",
                      "--velocity", "0.2")
@@ -170,13 +183,14 @@ def test_a_failed_solve_reports_status_failed_and_keeps_the_intervals_done(
     [
         (["--controller", "constant-velocity", "--velocity", "-0.01"], ["-0.01", "mm/s"]),
         (["--controller", "constant-velocity", "--velocity", "0"], ["0.0", "mm/s"]),
-        (["--controller", "constant-rate", "--velocity", "0.01"], ["0.01", "constant-rate"]),
-        (["--controller", "pid"], ["'pid'", "constant-velocity"]),
+        (["--controller", "constant-rate", "--velocity", "0.01"], ["'velocity_mm_s'", "constant-rate", "rate_per_s"]),
+        (["--controller", "ddpg"], ["'ddpg'", "constant-velocity"]),
+        (["--controller", "fixed", "--backend-arg", "mesh=3x4", "--mesh", "3x4"], ["mesh is given twice"]),
         (["--controller", "fixed", "--mesh", "20by32"], ["'20by32'", "NRxNZ"]),
         (["--controller", "fixed", "--friction", "-0.1"], ["-0.1", "≥ 0"]),
         (["--controller", "fixed", "--nu", "0.5"], ["0.5", "Poisson"]),
         (["--controller", "fixed", "--element", "5000"], ["5000", "not in the mesh"]),
-        (["--geometry", "bone", "--controller", "fixed", "--element", "3"], ["--element 3", "cylinder"]),
+        (["--geometry", "bone", "--controller", "fixed", "--element", "3"], ["chosen_element 3", "cylinder"]),
         (["--controller", "fixed", "--scale", "1.1", "--flow-curve", "curve.csv"], ["--scale 1.1", "--flow-curve"]),
     ],
 )

@@ -13,11 +13,11 @@ import math
 import numpy as np
 import pytest
 
-from forgerl.fe.material import load_parameters
 from forgerl.fe.mesh import CYLINDER_HALF_HEIGHT_MM, CYLINDER_RADIUS_MM, Mesh, cylinder_mesh, structured_quads
 from forgerl.fe.solver import Solver, SolverSettings
-from forgerl.fe.surface import FlowStressSurface, synthetic_surface
-from forgerl.fe.yield_table import YieldTable, rate_independent_table
+from forgerl.material.material import load_parameters
+from forgerl.material.surface import FlowStressSurface, synthetic_surface
+from forgerl.material.yield_table import YieldTable, rate_independent_table
 from forgerl.process import CYLINDER
 
 MATERIAL = load_parameters()

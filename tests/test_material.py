@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from forgerl.errors import InputError
-from forgerl.fe.material import characteristic_values, flow_stress, load_parameters
+from forgerl.material.material import characteristic_values, flow_stress, load_parameters
 
 P = load_parameters()
 STRAIN = np.linspace(0.0, 1.6, 4001)
@@ -70,7 +70,7 @@ def test_malformed_parameter_file_is_reported(tmp_path):
 def test_out_of_range_parameter_is_named(tmp_path):
     from importlib import resources
 
-    data = json.loads(resources.files("forgerl.fe").joinpath("data", "tnm_b1_pm_params.json").read_text())
+    data = json.loads(resources.files("forgerl.material").joinpath("data", "tnm_b1_pm_params.json").read_text())
     data["params"]["alpha"]["value"] = 1.5
     path = tmp_path / "params.json"
     path.write_text(json.dumps(data))

@@ -5,14 +5,14 @@ import pytest
 from scipy.integrate import quad
 
 from forgerl.errors import InputError
-from forgerl.fe.profiles import (
+from forgerl.material.profiles import (
     LogisticProfile,
     ResetProfile,
     constant_peak_stress_path,
     fixed_profile,
     reference_logistic,
 )
-from forgerl.fe.surface import base_surface, synthetic_surface
+from forgerl.material.surface import base_surface, synthetic_surface
 from forgerl.process import BONE, CYLINDER
 
 

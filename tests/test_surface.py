@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from forgerl.errors import InputError
-from forgerl.fe.surface import (
+from forgerl.material.surface import (
     DEFAULT_SETTINGS,
     EXPERIMENTAL_PEAK_SPREAD_MPA,
     TEST_RATES,
@@ -13,7 +13,7 @@ from forgerl.fe.surface import (
     surface_seeds,
     synthetic_surface,
 )
-from forgerl.fe.surface_stats import measured_correlation_length, surface_statistics
+from forgerl.material.surface_stats import measured_correlation_length, surface_statistics
 
 
 def test_one_seed_gives_one_surface_bit_identically():

@@ -17,7 +17,7 @@ from scipy.integrate import cumulative_simpson
 from scipy.optimize import curve_fit
 
 from forgerl.errors import InputError
-from forgerl.fe.surface import FlowStressSurface, base_surface
+from forgerl.material.surface import FlowStressSurface, base_surface
 from forgerl.process import INITIAL_STRAIN_RATE, Geometry
 
 
@@ -210,12 +210,14 @@ class FixedProfile:
 
 
 def fixed_profile(geometry: Geometry) -> FixedProfile:
-    """The paper's fixed profile: the logistic for the cylinder, the logistic with a reset for the bone."""
+    """The geometry's fixed profile (``Geometry.fixed_profile``): the logistic (cylinder) or the logistic with
+    a reset (bone)."""
     logistic = reference_logistic()
-    if geometry.name == "cylinder":
+    if geometry.fixed_profile == "logistic":
         rate_profile: StrainRateProfile = LogisticProfile(logistic.L, logistic.k, logistic.e0, geometry.final_strain)
-    elif geometry.name == "bone":
+    elif geometry.fixed_profile == "logistic-reset":
         rate_profile = ResetProfile(logistic, final_strain=geometry.final_strain)
     else:
-        raise InputError(f"no fixed profile for geometry {geometry.name!r}; allowed: cylinder, bone")
+        raise InputError(f"unknown fixed profile {geometry.fixed_profile!r} of geometry {geometry.name!r}; "
+                         "allowed: logistic, logistic-reset")
     return FixedProfile(rate_profile, geometry)

@@ -26,8 +26,8 @@ from functools import lru_cache
 import numpy as np
 
 from forgerl.errors import InputError
-from forgerl.fe.material import MaterialParameters, flow_stress, load_parameters
-from forgerl.fe.yield_table import YieldTable
+from forgerl.material.material import MaterialParameters, flow_stress, load_parameters
+from forgerl.material.yield_table import YieldTable
 
 TEST_SCALES = (0.95, 1.0325, 1.115, 1.1975, 1.28)
 """λ_global of the paper's five test surfaces."""

@@ -7,8 +7,45 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 from forgerl.errors import InputError
+
+
+@njit(cache=True, inline="always")
+def _grid_coordinate(position: float, n: int) -> tuple[float, float]:
+    """Position in grid steps clamped to 0 … n − 1, and 1.0 inside the grid or 0.0 where it was clamped."""
+    if position <= 0.0:
+        return 0.0, 0.0
+    if position >= n - 1:
+        return float(n - 1), 0.0
+    return position, 1.0
+
+
+@njit(cache=True)
+def yield_stress(plastic_strain: float, log10_rate: float, flow: tuple) -> tuple[float, float, float]:
+    """Bilinear σ_y (MPa) and its derivatives ∂σ/∂ε̄p, ∂σ/∂log10(ε̄̇p); edge values held outside the grids.
+
+    :param flow: the yield table as ``YieldTable.kernel_args()``: (ε̄p origin, ε̄p step, log10-rate origin,
+        log10-rate step, stress (n_p, n_r) in MPa).
+    """
+    e0, de, r0, dr, table = flow
+    n_e, n_r = table.shape
+    u, inside_e = _grid_coordinate((plastic_strain - e0) / de, n_e)
+    w, inside_r = _grid_coordinate((log10_rate - r0) / dr, n_r)
+    i = min(int(u), max(n_e - 2, 0))
+    j = min(int(w), max(n_r - 2, 0))
+    i1 = min(i + 1, n_e - 1)
+    j1 = min(j + 1, n_r - 1)
+    fu = u - i
+    fw = w - j
+    s00, s10, s01, s11 = table[i, j], table[i1, j], table[i, j1], table[i1, j1]
+    low = (1.0 - fu) * s00 + fu * s10
+    high = (1.0 - fu) * s01 + fu * s11
+    sigma = (1.0 - fw) * low + fw * high
+    d_strain = inside_e * ((1.0 - fw) * (s10 - s00) + fw * (s11 - s01)) / de
+    d_lograte = inside_r * (high - low) / dr
+    return sigma, d_strain, d_lograte
 
 
 @dataclass(frozen=True)
@@ -52,8 +89,6 @@ class YieldTable:
 
     def __call__(self, plastic_strain: float, rate_per_s: float) -> float:
         """Bilinear yield stress (MPa) at ε̄p and ε̄̇p (1/s), edge values held outside the grids."""
-        from forgerl.fe.kernels import yield_stress
-
         log_rate = math.log10(max(rate_per_s, 1e-300))
         return float(yield_stress(plastic_strain, log_rate, self.kernel_args())[0])
 

@@ -1,6 +1,6 @@
 """Phenomenological flow-stress model of TNM-B1 at 1150 °C (paper Table 2, SPEC §1).
 
-The default parameter set (``fe/data/tnm_b1_pm_params.json``) is calibrated to the paper's figures; it is
+The default parameter set (``forgerl/material/data/tnm_b1_pm_params.json``) is calibrated to the paper's figures; it is
 not the authors' set, which the paper does not give.
 """
 
@@ -86,9 +86,9 @@ class MaterialParameters:
 
 
 def load_parameters(path: str | Path | None = None) -> MaterialParameters:
-    """Read a parameter file in the format of ``fe/data/tnm_b1_pm_params.json`` (default: that file)."""
+    """Read a parameter file in the format of ``forgerl/material/data/tnm_b1_pm_params.json`` (default: that file)."""
     if path is None:
-        text = resources.files("forgerl.fe").joinpath("data", DEFAULT_PARAMETER_FILE).read_text()
+        text = resources.files("forgerl.material").joinpath("data", DEFAULT_PARAMETER_FILE).read_text()
         source = DEFAULT_PARAMETER_FILE
     else:
         try:
@@ -146,7 +146,9 @@ def flow_stress(strain: np.ndarray | float, strain_rate: np.ndarray | float, p: 
     _check_domain(e, rate)
     peak_stress, steady_stress, peak_strain, critical_strain, steady_strain = characteristic_values(rate, p)
     ratio = np.minimum(e / peak_strain, 1.0)
-    # Table 2 leaves σ0 past the peak open; holding it at σ_p is the calibrated choice (material README).
+    # Table 2 leaves σ0 (the hardening branch the DRX fraction blends away from) open past the peak strain.
+    # It is held at σ_p there (the ratio is capped at 1), so softening comes from recrystallisation alone; the
+    # default parameters were calibrated with this choice to the figures of SPEC §1 (README, Specification).
     hardening = peak_stress * (ratio * np.exp(1.0 - ratio)) ** p.C
     progress = np.clip((e - critical_strain) / (steady_strain - critical_strain), 0.0, None)
     recrystallised = np.where(e > critical_strain, 1.0 - np.exp(p.k * progress**p.q), 0.0)

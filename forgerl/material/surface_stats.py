@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm import tqdm
 
-from forgerl.fe.surface import (
+from forgerl.material.surface import (
     DEFAULT_SETTINGS,
     TEST_RATES,
     FlowStressSurface,

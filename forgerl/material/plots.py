@@ -10,8 +10,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from forgerl.fe.profiles import ConstantPeakStressPath, FixedProfile, LogisticProfile  # noqa: E402
-from forgerl.fe.surface import TEST_RATES, FlowStressSurface  # noqa: E402
+from forgerl.material.profiles import ConstantPeakStressPath, FixedProfile, LogisticProfile  # noqa: E402
+from forgerl.material.surface import TEST_RATES, FlowStressSurface  # noqa: E402
 from forgerl.process import INITIAL_STRAIN_RATE  # noqa: E402
 
 RATE_COLOURS = ("tab:blue", "tab:green", "tab:orange", "tab:red")
