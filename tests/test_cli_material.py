@@ -1,7 +1,10 @@
 """The material-stage subcommands, run as a user runs them."""
 
+import numpy as np
 import pytest
 
+from forgerl.material.surface import surface_seeds, synthetic_surface
+from forgerl.material.surface_stats import test_rate_curves as rate_curves  # not a test
 from tests.cli import assert_usage_error, run_cli, run_json
 
 
@@ -32,8 +35,12 @@ def test_surface_is_reproducible_and_plots(tmp_path):
 def test_surface_stats_small_run(tmp_path):
     figures = run_json("surface-stats", "--n", "20", "--plot", str(tmp_path))
     assert figures["surfaces"] == 20
+    # The quantiles are those of the 20 surfaces' own peaks, and their extremes span the spread reported.
+    peaks = [rate_curves(synthetic_surface(seed)).max(axis=0)[0] for seed in surface_seeds(0, 20)]  # 0.0013 1/s
     q = figures["peak_stress_quantiles_mpa"]["0.0013"]
-    assert q["q00"] <= q["q50"] <= q["q100"]
+    expected = (min(peaks), float(np.median(peaks)), max(peaks))
+    assert (q["q00"], q["q50"], q["q100"]) == pytest.approx(expected, rel=1e-9)
+    assert figures["peak_stress_spread_mpa"]["0.0013"] == pytest.approx(q["q100"] - q["q00"], rel=1e-12)
     assert (tmp_path / "fig11_peak_histograms.png").exists()
 
 

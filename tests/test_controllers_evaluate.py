@@ -30,8 +30,9 @@ def _trajectory(stresses, displacements, status="done", dvs=None):
 def test_episode_metrics_use_plastic_intervals_only():
     t = _trajectory([10.0, 61.5, 64.0, 70.0], [0.01, 1.0, 1.1, 1.2])
     m = episode_metrics(t)
-    assert PLASTIC_STRAIN == 0.05
-    assert m["plastic_intervals"] == 3  # the first interval (strain 0.0025 < PLASTIC_STRAIN) is left out
+    # The first interval (strain 0.0025) is below PLASTIC_STRAIN and left out; the second (0.29) is in.
+    assert CYLINDER.global_strain(0.01) < PLASTIC_STRAIN < CYLINDER.global_strain(1.0)
+    assert m["plastic_intervals"] == 3
     assert m["share_within_2_mpa"] == pytest.approx(1 / 3)
     assert m["share_within_5_mpa"] == pytest.approx(2 / 3)
     assert m["max_stress_mpa"] == 70.0

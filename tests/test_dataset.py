@@ -209,7 +209,10 @@ def test_dataset_info_counts_coverage_and_plot(reference, tmp_path):
     assert info["statuses"] == {"done": 4} and sum(info["families"].values()) == 4
     coverage = info["coverage"]
     assert coverage["d_mm"]["p100"] == pytest.approx(CYLINDER.stroke_mm)
-    assert 0.785 <= coverage["global_scale"]["p0"] <= coverage["global_scale"]["p100"] <= 1.445
+    scales = [row["global_scale"] for row in load_dataset(reference[0]).rollouts]
+    extremes = (coverage["global_scale"]["p0"], coverage["global_scale"]["p100"])
+    assert extremes == pytest.approx((min(scales), max(scales)))
+    assert 0.785 <= min(scales) and max(scales) <= 1.445
     assert sum(coverage["reward_zones"].values()) == pytest.approx(1.0)
     assert (tmp_path / info["plots"][0]).stat().st_size > 20_000
 
@@ -272,7 +275,8 @@ def test_one_fe_rollout_with_a_tiny_mesh(tmp_path):
                            shard_size=1)
     figures = generate(config, tmp_path, progress=False)
     row = load_dataset(tmp_path).rollouts[0]
-    assert figures["statuses"] == {row["status"]: 1} and row["status"] in ("done", "fe_failed")
+    # Plan 0 of seed 3 is a ``steps`` rollout, which the FE runs to the stroke.
+    assert figures["statuses"] == {"done": 1} and row["status"] == "done" and row["family"] == "steps"
     a = load_dataset(tmp_path).intervals
     assert (a["newton_iterations"] > 0).all() and (a["fe_increments"] >= 1).all()
     assert np.isfinite(a["plastic_strain"]).all() and a["contact_size_mm"][-1] > 2.5

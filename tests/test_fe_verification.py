@@ -17,7 +17,7 @@ from forgerl.fe.mesh import CYLINDER_HALF_HEIGHT_MM, CYLINDER_RADIUS_MM, Mesh, c
 from forgerl.fe.solver import Solver, SolverSettings
 from forgerl.material.material import load_parameters
 from forgerl.material.surface import FlowStressSurface, synthetic_surface
-from forgerl.material.yield_table import YieldTable, rate_independent_table
+from forgerl.material.yield_table import YieldTable, load_flow_curve_csv, rate_independent_table
 from forgerl.process import CYLINDER
 
 MATERIAL = load_parameters()
@@ -55,9 +55,9 @@ def test_frictionless_compression_is_homogeneous_and_follows_the_surface(surface
     element stress is the surface's at its ε̄p and ε̄̇p; checked at global strains ≈ 0.2, 0.5 and 0.8 on the
     rate-dependent surface at 0.02 mm/s (ε̇ rises from 0.005 to 0.011 1/s).
 
-    Measured (4x6): ε̄p and ε̄̇p spreads ≤ 2e-6 relative, force error ≤ 3e-7, Kirchhoff stress = table value to
-    3e-7, Cauchy element stress vs the surface +0.04 %, +0.03 %, +0.32 % (at 0.8 the table's last plastic strain,
-    0.799, is passed and its edge value held).
+    Measured (4x6): ε̄p and ε̄̇p spreads ≤ 2.1e-6 relative, force error ≤ 3.2e-7, Kirchhoff stress = table value
+    to 2.8e-7 (tolerances 10× these), Cauchy element stress vs the surface +0.04 %, +0.03 %, +0.32 % (at 0.8
+    the table's last plastic strain, 0.799, is passed and its edge value held).
     """
     table = surface.yield_table(E_MPA)
     solver = _cylinder_solver("4x6", table, friction=0.0)
@@ -68,19 +68,43 @@ def test_frictionless_compression_is_homogeneous_and_follows_the_surface(surface
         if k not in (10, 25, 40):
             continue
         strain, rate = solver.state.plastic_strain, solver.state.plastic_rate
-        assert np.ptp(strain) <= 1e-5 * strain.mean() and np.ptp(rate) <= 1e-5 * rate.mean()
+        assert np.ptp(strain) <= 2e-5 * strain.mean() and np.ptp(rate) <= 2e-5 * rate.mean()
         flow = table(float(strain.mean()), float(rate.mean()))
         force_error = solver.die_force() / (flow * _homogeneous_area_mm2(solver)) - 1.0
-        assert abs(force_error) < 1e-3, force_error  # the issue allows 0.5 %
+        assert abs(force_error) < 3e-6, force_error  # 10× the measured 3.2e-7
         # The return map holds the Kirchhoff von Mises stress on the yield surface; the Cauchy stress differs
         # by the elastic volume change J = 1 − p/K (≈ 3e-4 here).
         kirchhoff = solver.element_stress() * solver.state.j_centre
-        np.testing.assert_allclose(kirchhoff, flow, rtol=1e-5)
+        np.testing.assert_allclose(kirchhoff, flow, rtol=3e-6)
         total_strain = float(strain.mean()) + flow / E_MPA
         on_surface = float(surface.flow_stress(total_strain, float(rate.mean())))
         np.testing.assert_allclose(solver.element_stress(), on_surface, rtol=5e-3)
     assert solver.state.die_displacement_mm == pytest.approx(CYLINDER.stroke_mm)
     assert CYLINDER.global_strain(solver.state.die_displacement_mm) == pytest.approx(0.8, abs=1e-4)
+
+
+def test_a_flow_curve_is_followed_from_the_first_increment(tmp_path) -> None:
+    """``--flow-curve``: a CSV curve with a steep initial rise (σ = 40 + 60·(1 − exp(−ε̄p/0.01)) MPa, points
+    every 0.001 to 0.05, then every 0.05 to ε̄p = 3), frictionless: the die force over the homogeneous area,
+    F/A(h) = τ, is the input curve linearly interpolated at the elements' ε̄p from the first increment on.
+    The table's grid is as fine as the input's smallest step, so every input point is a grid point.
+
+    Measured: force error ≤ 6.7e-7 over the first 30 increments (ε̄p 0.0007 … 0.03); the former 401-point grid
+    (step 0.0075) put it 2.3 %, 4.3 %, 5.1 % low over the first three (2.0 % RMS over the 30).
+    """
+    strain = np.concatenate([np.arange(0.0, 0.05, 0.001), np.arange(0.05, 3.0 + 1e-9, 0.05)])
+    stress = 40.0 + 60.0 * (1.0 - np.exp(-strain / 0.01))
+    path = tmp_path / "steep.csv"
+    path.write_text("plastic strain,stress MPa\n" + "".join(f"{e:.17g},{s:.17g}\n" for e, s in zip(strain, stress)))
+    table = load_flow_curve_csv(path)
+    solver = _cylinder_solver("2x3", table, friction=0.0)
+    errors = []
+    for _ in range(30):
+        solver.advance(1.0, 0.004)
+        ep = float(solver.state.plastic_strain.mean())
+        errors.append(solver.die_force() / (float(np.interp(ep, strain, stress)) * _homogeneous_area_mm2(solver)) - 1)
+    assert float(solver.state.plastic_strain.min()) > 0.02
+    assert np.abs(errors).max() < 7e-6, errors
 
 
 # -- 2. patch test and small-strain elasticity ---------------------------------------------------------------
@@ -184,12 +208,12 @@ def _slab_estimate(solver: Solver, friction: float) -> float:
 
 
 def test_plastic_flow_is_isochoric_at_large_strain(friction_run: FrictionRun) -> None:
-    """Volume change at 0.8 true strain with friction and barrelling stays below 0.5 %: plastic flow is
-    isochoric, what is left is the elastic dilatation −p/K (p/K ≈ 2e-4 at p = σ_y/3) and discretisation.
-    Measured: −0.06 %."""
+    """Volume change at 0.8 true strain with friction and barrelling: plastic flow is isochoric, what is left is
+    the elastic dilatation −p/K (p/K ≈ 2e-4 at p = σ_y/3, more under the friction hill) and discretisation.
+    Measured: −0.0595 %; the bound is 2× that (10× would be looser than the 0.5 % it replaces)."""
     solver = friction_run.solver
     assert CYLINDER.global_strain(solver.state.die_displacement_mm) == pytest.approx(0.8, abs=1e-4)
-    assert abs(solver.volume() / V0_MM3 - 1.0) < 5e-3
+    assert -1.2e-3 < solver.volume() / V0_MM3 - 1.0 < 0.0
 
 
 def test_friction_raises_die_pressure_less_than_the_slab_estimate(friction_run: FrictionRun) -> None:

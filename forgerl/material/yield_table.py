@@ -93,15 +93,32 @@ class YieldTable:
         return float(yield_stress(plastic_strain, log_rate, self.kernel_args())[0])
 
 
-FLOW_CURVE_POINTS = 401
-"""Points of the uniform plastic-strain grid a flow curve is resampled on."""
+FLOW_CURVE_MIN_POINTS = 401
+"""Fewest points of the uniform plastic-strain grid a flow curve is put on."""
+
+FLOW_CURVE_MAX_POINTS = 200_001
+"""Most points of that grid (1.6 MB of float64): the kernels' lookup is O(1) whatever the size."""
+
+
+def flow_curve_grid(plastic_strain: np.ndarray) -> np.ndarray:
+    """The uniform grid (0 … last strain) a flow curve is put on: the kernels need a uniform grid, so its step
+    is the input's smallest strain step (the first point counted from 0 when it is above 0), which keeps the
+    steep initial rise the input resolves, with at least ``FLOW_CURVE_MIN_POINTS`` and at most
+    ``FLOW_CURVE_MAX_POINTS`` points. Input points on a multiple of the step (a uniformly spaced curve, or
+    any curve on a decimal grid) are grid points, so the table reproduces them exactly."""
+    steps = np.diff(plastic_strain)
+    smallest = float(steps.min()) if plastic_strain[0] <= 0.0 else min(float(steps.min()), float(plastic_strain[0]))
+    last = float(plastic_strain[-1])
+    points = math.ceil(last / smallest - 1e-9) + 1
+    return np.linspace(0.0, last, min(max(points, FLOW_CURVE_MIN_POINTS), FLOW_CURVE_MAX_POINTS))
 
 
 def rate_independent_table(plastic_strain: np.ndarray, stress_mpa: np.ndarray) -> YieldTable:
     """A rate-independent YieldTable from a flow curve (plastic strain, stress in MPa).
 
-    The curve is resampled linearly on a uniform grid from 0 to its last strain; before its first point
-    the first stress is held. Raises InputError naming the first non-increasing strain or non-positive stress.
+    The curve is resampled linearly on the uniform grid of ``flow_curve_grid`` (from 0 to its last strain, as
+    fine as the input's smallest step); before its first point the first stress is held. Raises InputError
+    naming the first non-increasing strain or non-positive stress.
     """
     strain = np.asarray(plastic_strain, dtype=np.float64)
     stress = np.asarray(stress_mpa, dtype=np.float64)
@@ -120,7 +137,7 @@ def rate_independent_table(plastic_strain: np.ndarray, stress_mpa: np.ndarray) -
     if nonpositive.size:
         k = int(nonpositive[0])
         raise InputError(f"flow-curve stress must be > 0 MPa: row {k + 1} has {float(stress[k])!r}")
-    grid = np.linspace(0.0, strain[-1], FLOW_CURVE_POINTS)
+    grid = flow_curve_grid(strain)
     return YieldTable(
         plastic_strain=grid,
         log10_rate=np.zeros(1),
