@@ -104,8 +104,6 @@ def fe_process(
     from forgerl.material.material import load_parameters
     from forgerl.material.yield_table import load_flow_curve_csv
 
-    if chosen_element is not None and geometry.name != "cylinder":
-        raise InputError(f"chosen_element {chosen_element} applies to the cylinder; the bone measures its groups")
     material = load_parameters()
     solver = SolverSettings(
         youngs_modulus_mpa=material.youngs_modulus_mpa if youngs_modulus_mpa is None else youngs_modulus_mpa,
@@ -147,14 +145,16 @@ class FEProcess:
         self._ready = False
 
     def _stress_groups(self) -> dict[str, np.ndarray]:
-        if self.geometry.name == "bone":
-            return {name: self.mesh.groups[name] for name in ("base", "shaft")}
+        """The measured element groups of the geometry record; ``chosen_element`` replaces a single group."""
         chosen = self.settings.chosen_element
         if chosen is None:
-            return {"chosen": self.mesh.groups["chosen"]}
+            return {name: self.mesh.groups[name] for name in self.geometry.stress_groups}
+        if len(self.geometry.stress_groups) != 1:
+            raise InputError(f"chosen element {chosen} applies to a geometry measured at one element, not to "
+                             f"{self.geometry.name} (groups {', '.join(self.geometry.stress_groups)})")
         if not 0 <= chosen < self.mesh.n_elements:
             raise InputError(f"chosen element {chosen} is not in the mesh (0 … {self.mesh.n_elements - 1})")
-        return {"chosen": np.array([chosen], np.int64)}
+        return {self.geometry.stress_groups[0]: np.array([chosen], np.int64)}
 
     @property
     def force_scale(self) -> float:

@@ -29,9 +29,11 @@ by the mean episode reward over the three surfaces (the paper's reward, SPEC §5
 smaller total variation of the die velocity. Results: σ̂ PID Kp = 1, Ki = 0.3, Kd = 0 (mean reward 703,
 about 3 per plastic interval); privileged σ PID Kp = 1, Ki = 1, Kd = 0 (700). A derivative term only adds
 velocity variation. The same gains serve the bone: on the homogeneous bone the privileged PID scores 950,
-while the σ̂ PID cannot hold the bone with any gain of the grid (−2084 at best, −2289 with the tuned
-gains): once the shaft touches, F/A(d) averages the softened bases with the fresh shaft, so holding σ̂ at
-61 MPa drives the shaft, which sets σ, into the −30 zone. That is a property of the measurable estimate,
+while the σ̂ PID cannot hold the bone with any gain of the grid (−1822 at best, −2792 with the tuned
+gains, measured with the bone's A(d) over the FE part's whole section, transitions included): F/A(d) averages
+the softened bases with the less-strained transitions (and, once it touches, the fresh shaft), so holding σ̂
+at 61 MPa puts the base below the band before the shaft contact and drives the shaft, which then sets σ,
+into the −30 zone after it. That is a property of the measurable estimate,
 not of the gains. No PID anticipates the shaft: both overshoot when it is reached (max σ ≈ 110 … 130 MPa on
 the homogeneous bone), which the fixed profile's reset avoids by slowing down beforehand.
 """

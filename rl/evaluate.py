@@ -130,10 +130,13 @@ def plot_evaluation(trajectories: Sequence[Trajectory], directory: Path) -> list
         axes_a[0].plot(a["t"], a["dv"] * 1000.0, color=colour, label=name)
         axes_a[1].plot(a["t"], a["reward"], color=colour)
         for axis in (axes_a[2], axis_s):
-            if geometry == "bone":
-                groups = [m.info["group_stress_mpa"] for m in trajectory.measurements[1:]]
-                axis.plot(a["t"], [g["base"] for g in groups], color=colour, label=name)
-                axis.plot(a["t"], [g["shaft"] for g in groups], color=colour, linestyle=":")
+            groups = first.geometry.stress_groups
+            if len(groups) > 1:
+                # One line per measured group (bone: base solid, shaft dotted, as in the paper).
+                stresses_by_group = [m.info["group_stress_mpa"] for m in trajectory.measurements[1:]]
+                for group, style in zip(groups, ("-", ":", "--", "-."), strict=False):
+                    axis.plot(a["t"], [g[group] for g in stresses_by_group], color=colour, linestyle=style,
+                              label=name if style == "-" else None)
             else:
                 axis.plot(a["t"], a["sigma"], color=colour, label=name)
     axes_o[0].set(ylabel="die velocity (mm/s)", title=f"Fig. {observations_fig}: {geometry}, {label}")

@@ -29,6 +29,7 @@ def test_gymnasium_and_sb3_checkers_pass(env_id):
         sb3_check_env(env.unwrapped, warn=True)
 
 
+@pytest.mark.slow
 def test_checkers_pass_on_the_fe_with_a_tiny_mesh():
     env = gym.make(IDS[0], backend="fe", backend_kwargs={"mesh": "6x10"})
     assert isinstance(env.unwrapped.process, FEProcess) and env.unwrapped.process.mesh.n_elements == 60

@@ -190,7 +190,7 @@ def test_a_failed_solve_reports_status_failed_and_keeps_the_intervals_done(
         (["--controller", "fixed", "--friction", "-0.1"], ["-0.1", "≥ 0"]),
         (["--controller", "fixed", "--nu", "0.5"], ["0.5", "Poisson"]),
         (["--controller", "fixed", "--element", "5000"], ["5000", "not in the mesh"]),
-        (["--geometry", "bone", "--controller", "fixed", "--element", "3"], ["chosen_element 3", "cylinder"]),
+        (["--geometry", "bone", "--controller", "fixed", "--element", "3"], ["chosen element 3", "base, shaft"]),
         (["--controller", "fixed", "--scale", "1.1", "--flow-curve", "curve.csv"], ["--scale 1.1", "--flow-curve"]),
     ],
 )

@@ -6,7 +6,7 @@ import pytest
 
 from forgerl.episode import draw_surface
 from forgerl.fe.process import FEProcess, FESettings
-from forgerl.process import CYLINDER, fe_step_length
+from forgerl.process import CYLINDER, BranchableProcess, fe_step_length
 
 
 def _process() -> FEProcess:
@@ -19,6 +19,7 @@ def _measurements(process: FEProcess, velocities: list[float]) -> list[tuple]:
 
 def test_a_restored_state_replays_the_same_intervals_and_can_branch_again():
     process = _process()
+    assert isinstance(process, BranchableProcess)
     process.reset(draw_surface(CYLINDER, 4, 1.115))
     _measurements(process, [0.0052, 0.006, 0.008])
     branch_point = process.get_state()

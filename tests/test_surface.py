@@ -65,6 +65,7 @@ def test_layer_one_is_one_before_the_peak_strain():
         assert np.max(np.abs(layer1[before] - 1.0)) <= 0.01
 
 
+@pytest.mark.slow
 def test_peak_stress_spread_covers_the_experimental_ranges():
     stats = surface_statistics(150, seed=0, progress=False)
     spread = stats.peak_stress_mpa.max(axis=0) - stats.peak_stress_mpa.min(axis=0)
