@@ -20,6 +20,7 @@ tests check it against finite differences of the force.
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numpy as np
 from numba import njit
@@ -97,6 +98,83 @@ def _principal_tangent(
             out[i, j] = bulk + 2.0 * shear * factor * (delta - 1.0 / 3.0) - plastic * dev[i] * dev[j]
 
 
+TrialKinematics = namedtuple(
+    "TrialKinematics",
+    ["i00", "i01", "i10", "i11", "d00", "d01", "d10", "d11", "d33", "b1", "b2", "byy", "c", "s",
+     "eps1", "eps2", "eps3"],
+)
+"""The kinematics of one Gauss point's increment: F_n^{-1} (i..), the incremental gradient ΔF = F F_n^{-1}
+(d.., d33 out of plane), the principal values of the trial elastic b_e (b1 ≥ b2 in plane, byy), the
+in-plane principal direction (cos c, sin s) and the principal trial log strains ε_i = ½ ln b_i."""
+
+ReturnMapResult = namedtuple(
+    "ReturnMapResult", ["dgamma", "q_trial", "scale", "vol", "tau1", "tau2", "tau3"]
+)
+"""The radial return of one Gauss point: Δγ (= Δε̄p), the trial von Mises stress q (MPa), the factor on the
+trial deviatoric strains (1 when elastic), the volumetric log strain and the principal Kirchhoff stresses (MPa)."""
+
+
+@njit(cache=True, inline="always")
+def _consistent_tangent(
+    kin: TrialKinematics, ret: ReturnMapResult, dev: np.ndarray, f_n: np.ndarray, be_n: np.ndarray, ep_n: float,
+    dt: float, moduli: tuple, flow: tuple, dtau: np.ndarray, work: np.ndarray,
+) -> None:
+    """dtau (4, 5) = ∂τ/∂F, the algorithmic (consistent) material tangent of the return map.
+
+    ∂τ/∂b_trial: isotropic tensor function of the in-plane block (eigenprojections E1, E2) plus the
+    out-of-plane principal value (de Souza Neto et al., appendix A); ∂τ_i/∂b_j = D_ij / (2 b_j); then the
+    chain rule through b_trial(F).
+    """
+    d = work[:3, :3]
+    _principal_tangent(dev, ret.dgamma, ret.q_trial, ep_n, dt, moduli, flow, d)
+    bp = work[3, :3]
+    bp[0], bp[1], bp[2] = kin.b1, kin.b2, kin.byy
+    for j in range(3):
+        for i in range(3):
+            d[i, j] /= 2.0 * bp[j]
+    if kin.b1 - kin.b2 > 1e-8 * kin.b1:
+        spin = (ret.tau1 - ret.tau2) / (kin.b1 - kin.b2)
+    else:
+        spin = d[0, 0] - d[0, 1]
+    # Eigenprojections flat (xx, xz, zz); the xz column of a map on symmetric tensors counts xz and zx.
+    c, s = kin.c, kin.s
+    rows1, rows2 = work[13, :3], work[14, :3]
+    rows1[0], rows1[1], rows1[2] = c * c, c * s, s * s
+    rows2[0], rows2[1], rows2[2] = s * s, -c * s, c * c
+    db = work[5:9, :4]
+    for r in range(3):
+        for k in range(3):
+            weight = 2.0 if k == 1 else 1.0
+            value = weight * (
+                d[0, 0] * rows1[r] * rows1[k] + d[0, 1] * rows1[r] * rows2[k]
+                + d[1, 0] * rows2[r] * rows1[k] + d[1, 1] * rows2[r] * rows2[k]
+            )
+            iso = (1.0 if r == k else 0.0) - weight * (rows1[r] * rows1[k] + rows2[r] * rows2[k])
+            db[r, k] = value + spin * iso
+        db[r, 3] = d[0, 2] * rows1[r] + d[1, 2] * rows2[r]
+    for k in range(3):
+        weight = 2.0 if k == 1 else 1.0
+        db[3, k] = weight * (d[2, 0] * rows1[k] + d[2, 1] * rows2[k])
+    db[3, 3] = d[2, 2]
+    # ∂b_trial/∂F: b = F M F^T with M = F_n^{-1} b_n F_n^{-T}, so ∂b_ij/∂F_kl = δ_ik Q_lj + δ_jk Q_li,
+    # Q = F_n^{-1} b_n ΔF^T; out of plane b_yy = (F_yy / F_n,yy)² b_n,yy.
+    a00, a01, a11 = be_n[0], be_n[1], be_n[2]
+    u00, u01, u10, u11 = _product_2x2(kin.i00, kin.i01, kin.i10, kin.i11, a00, a01, a01, a11)
+    q00, q01, q10, q11 = _product_2x2(u00, u01, u10, u11, kin.d00, kin.d10, kin.d01, kin.d11)
+    dbdf = work[9:13]
+    dbdf[:] = 0.0
+    dbdf[0, 0], dbdf[0, 1] = 2.0 * q00, 2.0 * q10
+    dbdf[1, 0], dbdf[1, 1], dbdf[1, 2], dbdf[1, 3] = q01, q11, q00, q10
+    dbdf[2, 2], dbdf[2, 3] = 2.0 * q01, 2.0 * q11
+    dbdf[3, 4] = 2.0 * kin.d33 * be_n[3] / f_n[4]
+    for r in range(4):
+        for k in range(5):
+            acc = 0.0
+            for m in range(4):
+                acc += db[r, m] * dbdf[m, k]
+            dtau[r, k] = acc
+
+
 @njit(cache=True)
 def hencky_return_map(
     f: np.ndarray,
@@ -165,58 +243,10 @@ def hencky_return_map(
     be[1] = c * s * (be1 - be2)
     be[2] = s * s * be1 + c * c * be2
     be[3] = math.exp(2.0 * (dev3 + vol / 3.0))
-    if not with_tangent:
-        return dgamma
-    # ∂τ/∂b_trial: isotropic tensor function of the in-plane block (eigenprojections E1, E2) plus the
-    # out-of-plane principal value (de Souza Neto et al., appendix A); ∂τ_i/∂b_j = D_ij / (2 b_j).
-    d = work[:3, :3]
-    _principal_tangent(dev, dgamma, q_trial, ep_n, dt, moduli, flow, d)
-    bp = work[3, :3]
-    bp[0], bp[1], bp[2] = b1, b2, byy
-    for j in range(3):
-        for i in range(3):
-            d[i, j] /= 2.0 * bp[j]
-    if b1 - b2 > 1e-8 * b1:
-        spin = (tau1 - tau2) / (b1 - b2)
-    else:
-        spin = d[0, 0] - d[0, 1]
-    # Eigenprojections flat (xx, xz, zz); the xz column of a map on symmetric tensors counts xz and zx.
-    p1x, p1s, p1z = c * c, c * s, s * s
-    p2x, p2s, p2z = s * s, -c * s, c * c
-    rows1, rows2 = work[13, :3], work[14, :3]
-    rows1[0], rows1[1], rows1[2] = p1x, p1s, p1z
-    rows2[0], rows2[1], rows2[2] = p2x, p2s, p2z
-    db = work[5:9, :4]
-    for r in range(3):
-        for k in range(3):
-            weight = 2.0 if k == 1 else 1.0
-            value = weight * (
-                d[0, 0] * rows1[r] * rows1[k] + d[0, 1] * rows1[r] * rows2[k]
-                + d[1, 0] * rows2[r] * rows1[k] + d[1, 1] * rows2[r] * rows2[k]
-            )
-            iso = (1.0 if r == k else 0.0) - weight * (rows1[r] * rows1[k] + rows2[r] * rows2[k])
-            db[r, k] = value + spin * iso
-        db[r, 3] = d[0, 2] * rows1[r] + d[1, 2] * rows2[r]
-    for k in range(3):
-        weight = 2.0 if k == 1 else 1.0
-        db[3, k] = weight * (d[2, 0] * rows1[k] + d[2, 1] * rows2[k])
-    db[3, 3] = d[2, 2]
-    # ∂b_trial/∂F: b = F M F^T with M = F_n^{-1} b_n F_n^{-T}, so ∂b_ij/∂F_kl = δ_ik Q_lj + δ_jk Q_li,
-    # Q = F_n^{-1} b_n ΔF^T; out of plane b_yy = (F_yy / F_n,yy)² b_n,yy.
-    u00, u01, u10, u11 = _product_2x2(i00, i01, i10, i11, a00, a01, a01, a11)
-    q00, q01, q10, q11 = _product_2x2(u00, u01, u10, u11, d00, d10, d01, d11)
-    dbdf = work[9:13]
-    dbdf[:] = 0.0
-    dbdf[0, 0], dbdf[0, 1] = 2.0 * q00, 2.0 * q10
-    dbdf[1, 0], dbdf[1, 1], dbdf[1, 2], dbdf[1, 3] = q01, q11, q00, q10
-    dbdf[2, 2], dbdf[2, 3] = 2.0 * q01, 2.0 * q11
-    dbdf[3, 4] = 2.0 * d33 * be_n[3] / f_n[4]
-    for r in range(4):
-        for k in range(5):
-            acc = 0.0
-            for m in range(4):
-                acc += db[r, m] * dbdf[m, k]
-            dtau[r, k] = acc
+    if with_tangent:
+        kin = TrialKinematics(i00, i01, i10, i11, d00, d01, d10, d11, d33, b1, b2, byy, c, s, eps1, eps2, eps3)
+        ret = ReturnMapResult(dgamma, q_trial, scale, vol, tau1, tau2, tau3)
+        _consistent_tangent(kin, ret, dev, f_n, be_n, ep_n, dt, moduli, flow, dtau, work)
     return dgamma
 
 
@@ -258,6 +288,60 @@ def _gradient_derivatives(
     return det_plane * f[4]
 
 
+GaussPoint = namedtuple("GaussPoint", ["jac", "alpha", "scale", "g00", "g01", "g10", "g11", "hoop"])
+"""Kinematics of one Gauss point of an F-bar quad: J = det F, the F-bar factor α = (J̄/J)^power, the weight of
+the virtual-work integral on the current configuration (weight·J/J̄), the in-plane F^{-1} (g..) and the hoop
+term 1/(R·F_yy) (0 in plane strain)."""
+
+
+@njit(cache=True, inline="always")
+def _add_gauss_point_tangent(
+    gp: GaussPoint, f: np.ndarray, t: np.ndarray, dtau: np.ndarray, dndx: np.ndarray, shape: np.ndarray,
+    dfdu: np.ndarray, djdu: np.ndarray, djdu_centre: np.ndarray, j_centre: float, axisymmetric: bool,
+    tangent: np.ndarray,
+) -> None:
+    """The exact derivative of one Gauss point's virtual-work force (``_element_state``) w.r.t. the nodal
+    displacements, added to the element tangent (8, 8): the chain rule through J (scale), F-bar (α), the
+    material tangent and the spatial gradients."""
+    power = 1.0 / 3.0 if axisymmetric else 0.5
+    scaled = 5 if axisymmetric else 4
+    g00, g01, g10, g11, hoop = gp.g00, gp.g01, gp.g10, gp.g11, gp.hoop
+    for k in range(8):
+        d_log_ratio = djdu[k] / gp.jac - djdu_centre[k] / j_centre
+        d_scale = gp.scale * d_log_ratio
+        d_alpha = -power * gp.alpha * d_log_ratio
+        dt0 = dt1 = dt2 = dt3 = 0.0
+        for m in range(scaled):
+            dfbar = d_alpha * f[m] + gp.alpha * dfdu[m, k]
+            dt0 += dtau[0, m] * dfbar
+            dt1 += dtau[1, m] * dfbar
+            dt2 += dtau[2, m] * dfbar
+            dt3 += dtau[3, m] * dfbar
+        # d(F^{-1}) = −F^{-1} dF F^{-1} (in-plane block).
+        h00, h01, h10, h11 = dfdu[0, k], dfdu[1, k], dfdu[2, k], dfdu[3, k]
+        m00 = h00 * g00 + h01 * g10
+        m01 = h00 * g01 + h01 * g11
+        m10 = h10 * g00 + h11 * g10
+        m11 = h10 * g01 + h11 * g11
+        dg00 = -(g00 * m00 + g01 * m10)
+        dg01 = -(g00 * m01 + g01 * m11)
+        dg10 = -(g10 * m00 + g11 * m10)
+        dg11 = -(g10 * m01 + g11 * m11)
+        d_hoop = -hoop * dfdu[4, k] / f[4] if axisymmetric else 0.0
+        for a in range(4):
+            nx, nz = dndx[a, 0], dndx[a, 1]
+            gx = nx * g00 + nz * g10
+            gz = nx * g01 + nz * g11
+            dgx = nx * dg00 + nz * dg10
+            dgz = nx * dg01 + nz * dg11
+            fx = t[0] * gx + t[1] * gz + t[3] * shape[a] * hoop
+            fz = t[1] * gx + t[2] * gz
+            dfx = dt0 * gx + t[0] * dgx + dt1 * gz + t[1] * dgz + shape[a] * (dt3 * hoop + t[3] * d_hoop)
+            dfz = dt1 * gx + t[1] * dgx + dt2 * gz + t[2] * dgz
+            tangent[2 * a, k] += gp.scale * dfx + d_scale * fx
+            tangent[2 * a + 1, k] += gp.scale * dfz + d_scale * fz
+
+
 @njit(cache=True)
 def _element_state(
     ue: np.ndarray,
@@ -265,39 +349,35 @@ def _element_state(
     shape: np.ndarray,
     radius: np.ndarray,
     weight: np.ndarray,
-    fbar_n: np.ndarray,
-    be_n: np.ndarray,
-    ep_n: np.ndarray,
+    committed: tuple,
     dt: float,
     moduli: tuple,
     axisymmetric: bool,
     flow: tuple,
     with_tangent: bool,
-    scratch: np.ndarray,
-    dtau: np.ndarray,
-    dfdu: np.ndarray,
-    djdu: np.ndarray,
-    work: np.ndarray,
-    force: np.ndarray,
-    tangent: np.ndarray,
-    fbar: np.ndarray,
-    tau: np.ndarray,
-    be: np.ndarray,
-    dgamma: np.ndarray,
+    buffers: tuple,
+    outputs: tuple,
 ) -> float:
-    """Internal force (8,) and, with_tangent, its exact derivative (8, 8) of one F-bar quad; returns J̄.
+    """Internal force (8,) and, with_tangent, its exact derivative (8, 8) of one F-bar quad; returns J̄:
+    kinematics and F-bar at the 4 Gauss points and the centre, the return map per Gauss point
+    (``hencky_return_map``), the force here and the tangent in ``_add_gauss_point_tangent`` (from each
+    point's ``GaussPoint`` record).
 
     :param ue: nodal displacements (4, 2) in mm.
     :param dndx: (5, 4, 2) reference shape-function gradients at the 4 Gauss points and the centre.
     :param shape: (5, 4) shape-function values there; radius: (5,) reference x there.
     :param weight: (4,) Gauss weight × reference Jacobian (× 2π R when axisymmetric).
-    :param scratch: (5, 5) F at the 4 Gauss points and the centre; dtau (4, 4, 5) ∂τ/∂F̄ per Gauss point;
-        dfdu (5, 5, 8) and djdu (5, 8) ∂F/∂u and ∂J/∂u per point; work (15, 5).
+    :param committed: the element's state at t_n: F̄ (4, 5), b_e (4, 4), ε̄p (4,).
+    :param buffers: scratch (5, 5) F at the 4 Gauss points and the centre; dtau (4, 4, 5) ∂τ/∂F̄ per Gauss
+        point; dfdu (5, 5, 8) and djdu (5, 8) ∂F/∂u and ∂J/∂u per point; work (15, 5).
+    :param outputs: force (8,), tangent (8, 8), and the trial F̄ (4, 5), τ (4, 4), b_e (4, 4), Δγ (4,).
     """
+    fbar_n, be_n, ep_n = committed
+    scratch, dtau, dfdu, djdu, work = buffers
+    force, tangent, fbar, tau, be, dgamma = outputs
     for q in range(5):
         _deformation_gradient(ue, dndx[q], shape[q], radius[q], axisymmetric, scratch[q])
-    f_centre = scratch[4]
-    j_centre = _gradient_derivatives(f_centre, dndx[4], shape[4], radius[4], axisymmetric, dfdu[4], djdu[4])
+    j_centre = _gradient_derivatives(scratch[4], dndx[4], shape[4], radius[4], axisymmetric, dfdu[4], djdu[4])
     # F-bar: rescale F (axisymmetric: all of it, cube root; plane strain: in-plane, square root) to det = J̄.
     power = 1.0 / 3.0 if axisymmetric else 0.5
     scaled = 5 if axisymmetric else 4
@@ -311,8 +391,7 @@ def _element_state(
         for k in range(5):
             fbar[q, k] = alpha * f[k] if k < scaled else f[k]
         dgamma[q] = hencky_return_map(
-            fbar[q], fbar_n[q], be_n[q], ep_n[q], dt, moduli, flow, tau[q], be[q],
-            with_tangent, dtau[q], work,
+            fbar[q], fbar_n[q], be_n[q], ep_n[q], dt, moduli, flow, tau[q], be[q], with_tangent, dtau[q], work,
         )
         # Virtual work ∫ σ(F̄) : ∇_x δu dv on the current configuration, dv = J dV, σ(F̄) = τ̄ / J̄.
         scale = weight[q] * jac / j_centre
@@ -325,43 +404,10 @@ def _element_state(
             gz = dndx[q, a, 0] * g01 + dndx[q, a, 1] * g11
             force[2 * a] += scale * (t[0] * gx + t[1] * gz + t[3] * shape[q, a] * hoop)
             force[2 * a + 1] += scale * (t[1] * gx + t[2] * gz)
-        if not with_tangent:
-            continue
-        for k in range(8):
-            # Chain rule through J (scale), F-bar (α), the material tangent and the spatial gradients.
-            d_log_ratio = djdu[q, k] / jac - djdu[4, k] / j_centre
-            d_scale = scale * d_log_ratio
-            d_alpha = -power * alpha * d_log_ratio
-            dt0 = dt1 = dt2 = dt3 = 0.0
-            for m in range(scaled):
-                dfbar = d_alpha * f[m] + alpha * dfdu[q, m, k]
-                dt0 += dtau[q, 0, m] * dfbar
-                dt1 += dtau[q, 1, m] * dfbar
-                dt2 += dtau[q, 2, m] * dfbar
-                dt3 += dtau[q, 3, m] * dfbar
-            # d(F^{-1}) = −F^{-1} dF F^{-1} (in-plane block).
-            h00, h01, h10, h11 = dfdu[q, 0, k], dfdu[q, 1, k], dfdu[q, 2, k], dfdu[q, 3, k]
-            m00 = h00 * g00 + h01 * g10
-            m01 = h00 * g01 + h01 * g11
-            m10 = h10 * g00 + h11 * g10
-            m11 = h10 * g01 + h11 * g11
-            dg00 = -(g00 * m00 + g01 * m10)
-            dg01 = -(g00 * m01 + g01 * m11)
-            dg10 = -(g10 * m00 + g11 * m10)
-            dg11 = -(g10 * m01 + g11 * m11)
-            d_hoop = -hoop * dfdu[q, 4, k] / f[4] if axisymmetric else 0.0
-            for a in range(4):
-                nx, nz = dndx[q, a, 0], dndx[q, a, 1]
-                gx = nx * g00 + nz * g10
-                gz = nx * g01 + nz * g11
-                dgx = nx * dg00 + nz * dg10
-                dgz = nx * dg01 + nz * dg11
-                fx = t[0] * gx + t[1] * gz + t[3] * shape[q, a] * hoop
-                fz = t[1] * gx + t[2] * gz
-                dfx = dt0 * gx + t[0] * dgx + dt1 * gz + t[1] * dgz + shape[q, a] * (dt3 * hoop + t[3] * d_hoop)
-                dfz = dt1 * gx + t[1] * dgx + dt2 * gz + t[2] * dgz
-                tangent[2 * a, k] += scale * dfx + d_scale * fx
-                tangent[2 * a + 1, k] += scale * dfz + d_scale * fz
+        if with_tangent:
+            gp = GaussPoint(jac, alpha, scale, g00, g01, g10, g11, hoop)
+            _add_gauss_point_tangent(gp, f, t, dtau[q], dndx[q], shape[q], dfdu[q], djdu[q], djdu[4], j_centre,
+                                     axisymmetric, tangent)
     return j_centre
 
 
@@ -399,15 +445,15 @@ def element_forces_tangents(
     dfdu = np.empty((5, 5, 8))
     djdu = np.empty((5, 8))
     work = np.empty((15, 5))
+    buffers = (scratch, dtau, dfdu, djdu, work)
     ok = True
     for e in range(m):
         for a in range(4):
             ue[a, 0] = u[2 * elements[e, a]]
             ue[a, 1] = u[2 * elements[e, a] + 1]
         j_centre[e] = _element_state(
-            ue, dndx[e], shape, radius[e], weight[e], fbar_n[e], be_n[e], ep_n[e], dt, moduli,
-            axisymmetric, flow, with_tangent, scratch, dtau, dfdu, djdu, work,
-            force[e], tangent[e], fbar[e], tau[e], be[e], dgamma[e],
+            ue, dndx[e], shape, radius[e], weight[e], (fbar_n[e], be_n[e], ep_n[e]), dt, moduli, axisymmetric,
+            flow, with_tangent, buffers, (force[e], tangent[e], fbar[e], tau[e], be[e], dgamma[e]),
         )
         if not (np.all(np.isfinite(force[e])) and j_centre[e] > 0.0):
             ok = False
