@@ -16,6 +16,7 @@ from typing import Any, TypeVar
 
 from tqdm import tqdm
 
+from forgerl.dataset.workers import bind_to_parent, sigint_ignored, stop_workers
 from forgerl.errors import InputError
 
 ENGINES = ("local", "ray")
@@ -75,17 +76,28 @@ def run_tasks(
                 on_result(index, function(task))
                 bar.update()
         else:
-            # spawn: workers start clean (no inherited threads or solver state from the parent).
-            pool = ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=get_context("spawn"))
+            # spawn: workers start clean (no inherited threads or solver state from the parent); they end
+            # with the parent however it ends (``workers.bind_to_parent``).
+            pool = ProcessPoolExecutor(
+                max_workers=min(workers, len(tasks)),
+                mp_context=get_context("spawn"),
+                initializer=bind_to_parent,
+                initargs=(os.getpid(),),
+            )
             try:
-                pending = {pool.submit(function, task): i for i, task in enumerate(tasks)}
+                with sigint_ignored():  # the workers are spawned by the submits
+                    pending = {pool.submit(function, task): i for i, task in enumerate(tasks)}
                 while pending:
                     done, _ = wait(pending, return_when=FIRST_COMPLETED)
                     for future in done:
                         on_result(pending.pop(future), future.result())
                         bar.update()
+            except BaseException:
+                # An interrupt or an error: stop the running rollouts instead of waiting for them.
+                stop_workers(pool)
+                raise
             finally:
-                # On an interrupt or an error, drop the queued tasks instead of running them all first.
+                # Drop the queued tasks instead of running them all first.
                 pool.shutdown(wait=True, cancel_futures=True)
 
 
@@ -100,6 +112,7 @@ def _run_ray(
     elif started:
         # A local instance of --workers CPUs, so Ray runs at most that many rollouts at once.
         ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+    pending: dict[Any, int] = {}
     try:
         remote = ray.remote(num_cpus=1)(function)
         pending = {remote.remote(task): i for i, task in enumerate(tasks)}
@@ -108,6 +121,12 @@ def _run_ray(
             for ref in done:
                 on_result(pending.pop(ref), ray.get(ref))
                 bar.update()
+    except BaseException:
+        # An interrupt or an error: cancel the queued and running tasks (force: kill their workers), also on
+        # a cluster that outlives this driver.
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        raise
     finally:
         if started:
             ray.shutdown()

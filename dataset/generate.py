@@ -9,6 +9,7 @@ reason and the run goes on.
 
 from __future__ import annotations
 
+import inspect
 import json
 import math
 import time
@@ -31,11 +32,58 @@ from forgerl.dataset.samplers import (
 )
 from forgerl.episode import Trajectory, draw_surface, run_episode
 from forgerl.errors import InputError
+from forgerl.interrupts import Interrupted
+from forgerl.limits import normal_mesh
+from forgerl.locks import folder_lock
+from forgerl.paths import check_output_folder
 from forgerl.process import Process, geometry_by_name
-from forgerl.registry import CONTROLLERS, make_controller, make_process
+from forgerl.registry import BACKENDS, CONTROLLERS, Registry, make_controller, make_process
 
 GROUPS = ("base", "shaft")
 """Bone element groups stored as their own columns (``sigma_base``, ``sigma_shaft``)."""
+
+MAX_DEFAULT_SHARD_SIZE = 10
+SHARDS_PER_DATASET = 20
+"""The default shard size gives about this many shards, at most ``MAX_DEFAULT_SHARD_SIZE`` rollouts each, so a
+kill loses at most the shards being filled, a small share of any dataset (a small one runs shards of one)."""
+
+
+def default_shard_size(episodes: int) -> int:
+    """Rollouts per shard when ``--shard-size`` is not given and the folder holds no dataset yet."""
+    return max(1, min(MAX_DEFAULT_SHARD_SIZE, math.ceil(episodes / SHARDS_PER_DATASET)))
+
+
+def stored_shard_size(out: Path) -> int | None:
+    """The shard size of the dataset in ``out`` (a resumed run keeps it), or None where there is none."""
+    try:
+        manifest = storage.read_manifest(out) if out.is_dir() else None
+    except (InputError, OSError):
+        return None
+    size = manifest.get("config", {}).get("shard_size") if isinstance(manifest, dict) else None
+    return size if isinstance(size, int) and size > 0 else None
+
+
+def _with_defaults(registry: Registry, name: str, kwargs: dict[str, Any]) -> dict[str, Any]:
+    """``kwargs`` with every argument the factory was not given at its default, as JSON would store it."""
+    defaults = {k: p.default for k, p in registry.arguments(name).items() if p.default is not inspect.Parameter.empty}
+    return {**json.loads(json.dumps(defaults, default=str)), **kwargs}
+
+
+def _normalised(config: dict[str, Any]) -> dict[str, Any]:
+    """A stored or new config with its defaults filled in, so that the same dataset written out differently
+    (``--mesh 20x32``, the default, or no ``--mesh``; a gain at its default or left out) compares equal."""
+    try:
+        backend_kwargs = _with_defaults(BACKENDS, config["backend"], dict(config.get("backend_kwargs") or {}))
+        if config["backend"] == "fe":
+            backend_kwargs["mesh"] = normal_mesh(config["geometry"], backend_kwargs.get("mesh"))
+        normal = {**config, "backend_kwargs": backend_kwargs}
+        if config.get("controller") is not None:
+            normal["controller_kwargs"] = _with_defaults(
+                CONTROLLERS, config["controller"], dict(config.get("controller_kwargs") or {})
+            )
+    except (InputError, KeyError, TypeError):
+        return config  # not a config this code can fill in: it compares as written
+    return normal
 
 
 @dataclass(frozen=True)
@@ -186,11 +234,12 @@ def _prepare_folder(out: Path, config: DatasetConfig, force: bool) -> dict[str, 
         if not force:
             raise
         manifest = None
-    if manifest is not None and manifest["config"] == fresh["config"]:
+    stored, wanted = _normalised(manifest["config"]) if manifest is not None else None, _normalised(fresh["config"])
+    if manifest is not None and stored == wanted:
         return manifest
     if not force:
         if manifest is not None:
-            differs = sorted(k for k in fresh["config"] if manifest["config"].get(k) != fresh["config"][k])
+            differs = sorted(k for k in wanted if stored.get(k) != wanted[k])
             raise InputError(
                 f"{out} holds a dataset made with another config (differs in: {', '.join(differs)}); "
                 "use another --out, the same settings, or --force to replace it"
@@ -224,6 +273,15 @@ def generate(
     check_engine(engine)
     # Building the process checks geometry, backend and mesh before any file is touched.
     _process(config)
+    check_output_folder(out, "--out")
+    with folder_lock(out, "--out"):
+        return _generate_locked(config, out, workers, engine, force, progress)
+
+
+def _generate_locked(
+    config: DatasetConfig, out: Path, workers: int, engine: str, force: bool, progress: bool
+) -> dict[str, Any]:
+    """``generate`` while this run holds the folder's lock."""
     manifest = _prepare_folder(out, config, force)
     storage.remove_temporary_files(out)
     damaged = []
@@ -247,9 +305,16 @@ def generate(
 
     storage.write_manifest(out, manifest)
     start = time.perf_counter()
-    run_tasks(
-        run_rollout, tasks, on_result, workers=workers, engine=engine, description=config.geometry, progress=progress
-    )
+    try:
+        run_tasks(
+            run_rollout, tasks, on_result, workers=workers, engine=engine, description=config.geometry,
+            progress=progress,
+        )
+    except KeyboardInterrupt as interrupt:
+        stored = sum(len(config.shard_ids(int(shard))) for shard in manifest["shards"])
+        raise Interrupted.after(
+            interrupt, f"interrupted after {stored} of {config.episodes} rollouts; the same command resumes"
+        ) from None
     wall = time.perf_counter() - start
     statuses: Counter[str] = Counter()
     for entry in manifest["shards"].values():

@@ -66,11 +66,12 @@ def describe(dataset: Dataset) -> dict[str, Any]:
 
 
 def plot_coverage(dataset: Dataset, directory: Path) -> list[str]:
-    """(d, v) coloured by σ, σ over d, and the λ_global histogram; returns the file names written."""
+    """(d, v) coloured by σ, σ over d, and the λ_global histogram; returns the paths of the files written."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     directory.mkdir(parents=True, exist_ok=True)
     a = dataset.intervals
@@ -85,10 +86,11 @@ def plot_coverage(dataset: Dataset, directory: Path) -> list[str]:
     axes[2].hist([r["global_scale"] for r in dataset.rollouts], bins=20)
     axes[2].axvspan(*TRAINING_SCALE_RANGE, color="tab:orange", alpha=0.2, label="training range")
     axes[2].set(xlabel="λ_global", ylabel="rollouts", title="surface scales")
+    axes[2].yaxis.set_major_locator(MaxNLocator(integer=True))  # a count: no ticks at 0.5 rollouts
     axes[2].legend()
     fig.suptitle(f"{dataset.config['geometry']} dataset, {len(dataset.rollouts)} rollouts")
     fig.tight_layout()
     name = f"{dataset.config['geometry']}_dataset_coverage.png"
     fig.savefig(directory / name, dpi=120)
     plt.close(fig)
-    return [name]
+    return [str(directory / name)]

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 from typing import Any
 
 from forgerl.cli import (
@@ -15,6 +14,7 @@ from forgerl.cli import (
     controller_from_args,
 )
 from forgerl.errors import InputError
+from forgerl.paths import check_output_file, check_output_folder, path_option, save
 from forgerl.process import GEOMETRIES, geometry_by_name
 
 # The FE's own flags, each short for one keyword argument of the backend factory (``forgerl.fe.process.fe_process``).
@@ -46,8 +46,9 @@ def _configure_simulate(p: argparse.ArgumentParser) -> None:
                    help="cylinder: id of the element whose σ is measured (default: the one at the centre)")
     p.add_argument("--flow-curve", metavar="CSV",
                    help="rate-independent flow curve (plastic strain, stress MPa) that replaces the surface")
-    p.add_argument("--csv", type=Path, metavar="FILE", help=f"write one row per interval: {', '.join(CSV_COLUMNS)}")
-    p.add_argument("--plot", type=Path, metavar="DIR",
+    p.add_argument("--csv", type=path_option, metavar="FILE",
+                   help=f"write one row per interval: {', '.join(CSV_COLUMNS)}")
+    p.add_argument("--plot", type=path_option, metavar="DIR",
                    help="write the deformed mesh coloured by ε̄p (Figs. 13–14) and force–displacement into DIR")
 
 
@@ -65,6 +66,8 @@ def _run_simulate(args: argparse.Namespace) -> Figures:
     from forgerl.registry import make_controller, make_process
 
     geometry = geometry_by_name(args.geometry)
+    check_output_file(args.csv, "--csv")
+    check_output_folder(args.plot, "--plot")
     backend, backend_kwargs, controller, controller_kwargs = _simulate_kwargs(args)
     replaced = backend_kwargs.get("flow_curve") is not None
     if replaced and args.scale is not None:
@@ -93,9 +96,9 @@ def _run_simulate(args: argparse.Namespace) -> Figures:
     }
     figures.update(simulation.figures())
     if args.csv is not None:
-        figures["csv"] = str(write_interval_csv(simulation, args.csv))
+        save(figures, "csv", "--csv", lambda: str(write_interval_csv(simulation, args.csv)))
     if args.plot is not None:
-        figures["plots"] = plot_simulation(process, simulation, args.plot)
+        save(figures, "plots", "--plot", lambda: plot_simulation(process, simulation, args.plot))
     return figures
 
 

@@ -52,7 +52,8 @@ class Mesh:
 
 def parse_mesh_size(text: str) -> tuple[int, int]:
     """Parse ``"NRxNZ"`` (e.g. ``"20x32"``) into positive element counts (radial, axial)."""
-    match = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
+    # At most 9 digits: longer ones are no mesh anyway, and int() refuses strings past 4300 digits.
+    match = re.fullmatch(r"\s*(\d{1,9})\s*[xX]\s*(\d{1,9})\s*", text)
     if match is None:
         raise InputError(f"mesh {text!r} does not parse; expected NRxNZ with positive integers, e.g. '20x32'")
     nr, nz = int(match.group(1)), int(match.group(2))

@@ -31,6 +31,7 @@ import numpy as np
 from forgerl.errors import InputError
 from forgerl.fe.mesh import Mesh
 from forgerl.fe.solver import Solver, SolverSettings, SolverState
+from forgerl.limits import check_mesh
 from forgerl.material.yield_table import YieldTable
 from forgerl.process import BONE_SECTION, Geometry, Measurement, check_die_velocity, interval_step_ends
 
@@ -77,7 +78,8 @@ def mesh_size(geometry: Geometry, mesh: str | None) -> str:
 def build_mesh(geometry: Geometry, mesh: str | None) -> Mesh:
     """The geometry's mesh at this size (``NRxNZ``; None: the default), built by the geometry's builder."""
     module, _, function = geometry.mesh_builder.partition(":")
-    return getattr(importlib.import_module(module), function)(mesh_size(geometry, mesh))
+    # Bounds first (forgerl.limits), whichever way the mesh came: a 100000x100000 is refused, not allocated.
+    return getattr(importlib.import_module(module), function)(check_mesh(geometry.name, mesh_size(geometry, mesh)))
 
 
 def fe_process(

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import argparse
 
-from forgerl.cli import Command, Figures, positive_int
+from forgerl.cli import Command, Figures, check_mesh_flag, positive_int
 from forgerl.errors import InputError
+from forgerl.limits import MAX_EPISODES, MAX_REPEATS, int_option
 from forgerl.process import GEOMETRIES, geometry_by_name
 from forgerl.registry import Registry
 
@@ -21,14 +22,17 @@ def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("target", choices=TARGETS, help="fe: full FE episodes of the fixed profile on one core; "
                    "dataset: rollouts per hour with 1 and --workers workers")
     p.add_argument("--geometry", default="cylinder", help=f"one of: {', '.join(GEOMETRIES)} (default cylinder)")
-    p.add_argument("--repeats", type=positive_int, default=3, help="fe: timed episodes; the median is reported (3)")
-    p.add_argument("--episodes", type=positive_int, default=12, help="dataset: rollouts per run (12)")
+    p.add_argument("--repeats", type=int_option(1, MAX_REPEATS), default=3,
+                   help=f"fe: timed episodes, 1 … {MAX_REPEATS}; the median is reported (3)")
+    p.add_argument("--episodes", type=int_option(1, MAX_EPISODES), default=12,
+                   help=f"dataset: rollouts per run, 1 … {MAX_EPISODES} (12)")
     p.add_argument("--workers", type=positive_int, default=2, help="dataset: workers of the parallel run (2)")
     p.add_argument("--mesh", metavar="NRxNZ", help="FE mesh (default: 20x32 cylinder, 96x16 bone)")
 
 
 def _run(args: argparse.Namespace) -> Figures:
     geometry = geometry_by_name(args.geometry)
+    check_mesh_flag(geometry.name, args.mesh)
     if args.target == "fe":
         return BENCHMARKS.factory("fe")(geometry, args.mesh, args.repeats, args.seed)
     from forgerl.dataset.engine import check_workers

@@ -1,9 +1,10 @@
 """The ``forgerl`` command: one subcommand per user job.
 
 Every subcommand takes ``--seed`` and ``--json``; with ``--json`` it prints exactly one JSON object with its
-figures on stdout, otherwise a human summary. Bad input ends with a one-line message and exit code 2. A job
-that starts but cannot finish (an FE solve that fails) still reports its figures, with ``"status": "failed"``
-and the reason, and exits with code 1.
+figures on stdout, otherwise a human summary. Exit codes: 0 done; 1 a job that started but could not finish
+(an FE solve that fails, an output that cannot be written), which still reports its figures, with
+``"status": "failed"`` and the reason or ``"write_errors"``; 2 bad input, refused with a one-line message
+before any work; 130 / 143 stopped by Ctrl-C / SIGTERM, with one line saying how far it got.
 """
 
 from __future__ import annotations
@@ -11,12 +12,16 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import re
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, NoReturn
 
 from forgerl.errors import InputError
+from forgerl.interrupts import Interrupted, interrupts_raise
+from forgerl.limits import MAX_SEED, check_mesh, coarse_mesh_warning, int_option, seed_option
+from forgerl.paths import WRITE_ERRORS, describe_error
 
 Figures = dict[str, Any]
 
@@ -40,15 +45,8 @@ class Command:
     summary: Callable[[Figures], str] | None = None
 
 
-def positive_int(text: str) -> int:
-    """argparse type: an integer > 0."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"{value} is not allowed; it must be > 0")
-    return value
+positive_int = int_option(1, None)
+"""argparse type: an integer > 0 (``forgerl.limits.int_option`` for one with an upper bound)."""
 
 
 def add_backend_arguments(p: argparse.ArgumentParser, default: str = "fe") -> None:
@@ -86,7 +84,18 @@ def backend_from_args(
     given = {"mesh": args.mesh, **(shorthands or {})}
     kwargs = _with_shorthands(parse_arguments(args.backend_args, "--backend-arg"), given, "--backend-arg")
     BACKENDS.check(args.backend, kwargs)
+    check_mesh_flag(getattr(args, "geometry", ""), kwargs.get("mesh"))
     return args.backend, kwargs
+
+
+def check_mesh_flag(geometry: str, mesh: Any) -> None:
+    """Refuse a mesh out of bounds now, with the limit named, and warn (one line on stderr) about a coarse one,
+    so neither waits for the first process to be built (``forgerl.limits``)."""
+    if isinstance(mesh, str):
+        check_mesh(geometry, mesh)
+        warning = coarse_mesh_warning(mesh)
+        if warning:
+            print(warning, file=sys.stderr)
 
 
 def add_controller_arguments(p: argparse.ArgumentParser, required: bool = True) -> None:
@@ -130,6 +139,13 @@ COMMAND_MODULES = (
 
 
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        # argparse takes only "-3" or "-.5" for a negative value and anything else starting with "-" for an
+        # option, so "--mesh -3x5" or "--velocity -1e9" ended in "expected one argument"; as no option here
+        # starts with "-<digit>", every such token is a value, which the option's own check then judges.
+        self._negative_number_matcher = re.compile(r"^-\.?\d")
+
     def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message}\n")
 
@@ -142,11 +158,12 @@ def _commands() -> list[Command]:
 
 
 def build_parser(commands: Sequence[Command]) -> argparse.ArgumentParser:
-    parser = _Parser(prog="forgerl", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="forgerl", description=__doc__.splitlines()[0].replace("``", ""))
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for command in commands:
         p = sub.add_parser(command.name, help=command.help, description=command.help)
-        p.add_argument("--seed", type=int, default=0, help="seed of every random draw (default 0)")
+        p.add_argument("--seed", type=seed_option, default=0,
+                       help=f"seed of every random draw, 0 … {MAX_SEED} (default 0)")
         p.add_argument("--json", action="store_true", help="print one JSON object with the figures")
         command.configure(p)
         p.set_defaults(_command=command)
@@ -162,15 +179,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser(commands).parse_args(argv)
     command: Command = args._command
     try:
-        figures = command.run(args)
+        with interrupts_raise():
+            figures = command.run(args)
     except InputError as error:
         print(f"forgerl {command.name}: error: {error}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as interrupt:
+        stopped = Interrupted.after(interrupt, getattr(interrupt, "message", "interrupted"))
+        print(f"forgerl {command.name}: {stopped.message}", file=sys.stderr)
+        return stopped.exit_code
+    except OSError as error:  # the file system failed under a running job (disk full, folder removed)
+        print(f"forgerl {command.name}: error: {describe_error(error)}", file=sys.stderr)
+        return 1
     if args.json:
         print(json.dumps(figures, allow_nan=False))
     else:
         print((command.summary or _default_summary)(figures))
-    return 1 if figures.get("status") == "failed" else 0
+    for problem in figures.get(WRITE_ERRORS, []):
+        print(f"forgerl {command.name}: error: {problem}", file=sys.stderr)
+    return 1 if figures.get("status") == "failed" or figures.get(WRITE_ERRORS) else 0
 
 
 if __name__ == "__main__":

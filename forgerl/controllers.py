@@ -47,6 +47,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from forgerl.errors import InputError
+from forgerl.limits import check_program_velocity
 from forgerl.process import (
     CONTROL_INTERVAL_S,
     GOAL_STRESS_MPA,
@@ -54,7 +55,6 @@ from forgerl.process import (
     Geometry,
     Measurement,
     PressMeasurement,
-    check_die_velocity,
 )
 
 if TYPE_CHECKING:
@@ -115,7 +115,7 @@ class ConstantVelocity:
 
     def __init__(self, velocity_mm_s: float | None = None) -> None:
         if velocity_mm_s is not None:
-            check_die_velocity(velocity_mm_s)
+            check_program_velocity(velocity_mm_s)  # bounded: v/v0 FE steps per interval, a stroke's intervals
         self.name = "constant-velocity"
         self.velocity_mm_s = velocity_mm_s
         self._target = 0.0

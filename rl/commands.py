@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from pathlib import Path
 from typing import Any
 
 from forgerl.cli import (
@@ -16,6 +15,8 @@ from forgerl.cli import (
     controller_from_args,
 )
 from forgerl.errors import InputError
+from forgerl.limits import MAX_SCALES
+from forgerl.paths import check_output_folder, path_option, save
 from forgerl.process import GEOMETRIES
 
 
@@ -26,6 +27,8 @@ def _scales(text: str) -> list[float]:
         raise InputError(f"--scales must be comma-separated numbers, got {text!r}") from None
     if not scales or not all(math.isfinite(x) for x in scales):
         raise InputError(f"--scales must list at least one finite number, got {text!r}")
+    if len(scales) > MAX_SCALES:
+        raise InputError(f"--scales lists {len(scales)} values; at most {MAX_SCALES} are allowed")
     return scales
 
 
@@ -41,14 +44,16 @@ def _configure(p: argparse.ArgumentParser) -> None:
     )
     add_backend_arguments(p)
     p.add_argument("--workers", type=int, default=1, help="episodes run in parallel (default 1)")
-    p.add_argument("--plot", type=Path, metavar="DIR", help="write the paper's figures and the figures' JSON into DIR")
+    p.add_argument("--plot", type=path_option, metavar="DIR",
+                   help="write the paper's figures and the figures' JSON into DIR")
 
 
 def _run(args: argparse.Namespace) -> dict[str, Any]:
-    from forgerl.rl.evaluate import evaluate, plot_evaluation
+    from forgerl.rl.evaluate import evaluate
     from forgerl.rl.metrics import summarise
 
     scales = _scales(args.scales)
+    check_output_folder(args.plot, "--plot")
     backend, backend_kwargs = backend_from_args(args)
     controller, controller_kwargs = controller_from_args(args)
     trajectories = evaluate(
@@ -72,11 +77,19 @@ def _run(args: argparse.Namespace) -> dict[str, Any]:
     }
     figures.update(summarise(trajectories))
     if args.plot is not None:
-        figures["plots"] = plot_evaluation(trajectories, args.plot)
-        (args.plot / f"{args.geometry}_{args.controller}_evaluation.json").write_text(
-            json.dumps(figures, indent=1, allow_nan=False)
-        )
+        save(figures, "plots", "--plot", lambda: _write_plots(trajectories, figures, args))
     return figures
+
+
+def _write_plots(trajectories: list, figures: dict[str, Any], args: argparse.Namespace) -> list[str]:
+    """The figures' PNGs, then their JSON (which lists them) into ``--plot``; returns the PNG paths."""
+    from forgerl.files import write_atomically
+    from forgerl.rl.evaluate import plot_evaluation
+
+    plots = plot_evaluation(trajectories, args.plot)
+    text = json.dumps({**figures, "plots": plots}, indent=1, allow_nan=False)
+    write_atomically(args.plot / f"{args.geometry}_{args.controller}_evaluation.json", lambda tmp: tmp.write_text(text))
+    return plots
 
 
 def _number(value: float | None, digits: int) -> str:

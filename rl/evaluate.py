@@ -3,10 +3,13 @@ paper's figures (Figs. 18–20 cylinder, 24–26 bone)."""
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from forgerl.dataset.engine import run_tasks
 from forgerl.episode import Trajectory, draw_surface, run_episode
@@ -40,6 +43,20 @@ class EvaluationTask:
     scale: float
 
 
+def evaluation_surface_seed(seed: int, scale: float) -> int:
+    """Roughness seed of the test surface at λ_global = ``scale`` for run seed ``seed``: a function of
+    (seed, λ) alone, so a surface, and every figure of it, does not depend on which other λ are listed or in
+    what order. The paper's five λ keep the seeds the default list gave them (``surface_seeds(seed, 5)`` in
+    ``TEST_SCALES`` order, which the published tables used); any other λ mixes its exact float bits with
+    the seed (numpy SeedSequence)."""
+    from forgerl.material.surface import TEST_SCALES, surface_seeds
+
+    if scale in TEST_SCALES:
+        return surface_seeds(seed, len(TEST_SCALES))[TEST_SCALES.index(scale)]
+    (bits,) = struct.unpack("<Q", struct.pack("<d", scale))
+    return int(np.random.SeedSequence([int(seed), bits]).generate_state(1, dtype=np.uint32)[0])
+
+
 def run_evaluation_episode(task: EvaluationTask) -> Trajectory:
     """Run one evaluation episode."""
     geometry = geometry_by_name(task.geometry)
@@ -62,8 +79,9 @@ def evaluate(
 ) -> list[Trajectory]:
     """Run a controller on one surface per scale, in the order of ``scales``.
 
-    Surface i has seed ``surface_seeds(seed, n)[i]``, so every controller meets the same surfaces for the
-    same seed. Everything is checked before the first episode starts.
+    The surface at λ has seed ``evaluation_surface_seed(seed, λ)``, so every controller meets the same
+    surfaces for the same seed, whatever the order of ``scales``. Everything is checked before the first
+    episode starts.
 
     :param geometry: ``cylinder`` or ``bone``.
     :param controller: a name of ``forgerl.registry.CONTROLLERS``.
@@ -75,13 +93,13 @@ def evaluate(
     :param workers: episodes run in parallel (1 … CPU count).
     :param progress: show a progress bar on stderr.
     """
-    from forgerl.material.surface import check_scale, surface_seeds
+    from forgerl.material.surface import check_scale
 
     backend_kwargs, controller_kwargs = dict(backend_kwargs or {}), dict(controller_kwargs or {})
     make_process(geometry_by_name(geometry), backend, backend_kwargs)
     make_controller(controller, controller_kwargs)
     checked = [check_scale(x) for x in scales]
-    seeds = surface_seeds(seed, len(checked))
+    seeds = [evaluation_surface_seed(seed, x) for x in checked]
     tasks = [
         EvaluationTask(geometry, controller, controller_kwargs, backend, backend_kwargs, s, x)
         for s, x in zip(seeds, checked, strict=True)
@@ -104,7 +122,7 @@ def plot_evaluation(trajectories: Sequence[Trajectory], directory: Path) -> list
     Figs. 18/24: die velocity, displacement and force over time. Figs. 19/25: actions, rewards and element
     stresses. Figs. 20/26 (fixed profile only): the element stresses alone. On the bone the base group is
     drawn solid and the shaft dotted, as in the paper. A privileged controller is labelled as the
-    best-case reference in every title. Returns the file names written into ``directory``.
+    best-case reference in every title. Returns the paths of the files written into ``directory``.
     """
     import matplotlib
 
@@ -146,8 +164,10 @@ def plot_evaluation(trajectories: Sequence[Trajectory], directory: Path) -> list
     axes_a[1].set(ylabel="reward")
     axis_s.set(title=f"Fig. {stresses_fig}: {geometry}, element stresses, {label}")
     for axis in (axes_a[2], axis_s):
-        axis.axhspan(GOAL_STRESS_MPA - 2, GOAL_STRESS_MPA + 2, color="tab:green", alpha=0.2)
+        axis.axhspan(GOAL_STRESS_MPA - 2, GOAL_STRESS_MPA + 2, color="tab:green", alpha=0.2,
+                     label=f"{GOAL_STRESS_MPA:g} ± 2 MPa")
         axis.set(ylabel="element stress σ (MPa)", xlabel="time (s)")
+    axes_a[2].legend(handles=axes_a[2].patches[-1:], fontsize=8)  # the band; the λ legend is the one above
     for axis in (axes_o[0], axes_a[0], axis_s):
         axis.legend(fontsize=8)
     stem = f"{geometry}_{first.controller}"
@@ -162,4 +182,4 @@ def plot_evaluation(trajectories: Sequence[Trajectory], directory: Path) -> list
         figure.savefig(directory / name, dpi=120)
     for figure in (observations, actions, stresses):
         plt.close(figure)
-    return list(written)
+    return [str(directory / name) for name in written]

@@ -49,7 +49,7 @@ def test_surface_stats_small_run(tmp_path):
     [
         (("profile", "--geometry", "sphere"), ("'sphere'", "cylinder, bone")),
         (("surface", "--scale", "2.0"), ("2.0", "0.785 … 1.445")),
-        (("surface-stats", "--n", "0"), ("0", "> 0")),
+        (("surface-stats", "--n", "0"), ("0", "1 … 100000")),
         (("surface", "--strain-max", "-1"), ("strain_max=-1.0",)),
     ],
 )

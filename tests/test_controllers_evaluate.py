@@ -1,6 +1,7 @@
 """Metrics from trajectories and the ``forgerl evaluate`` command."""
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -90,13 +91,13 @@ def test_evaluate_command_fixed_profile_cylinder(tmp_path):
     assert OVERALL_FIELDS <= set(overall) and overall["completed"] == 5
     assert overall["processing_time_min_s"] == overall["processing_time_max_s"] == pytest.approx(234.8, abs=1.0)
     assert 14.0 < overall["stress_spread_mpa"] < 22.0  # paper: ≈ 17 MPa
-    assert sorted(figures["plots"]) == [
+    assert sorted(Path(p).name for p in figures["plots"]) == [
         "fig18_cylinder_fixed_observations.png",
         "fig19_cylinder_fixed_actions_rewards_stresses.png",
         "fig20_cylinder_fixed_stresses.png",
     ]
-    for name in figures["plots"]:
-        assert (tmp_path / name).stat().st_size > 20_000
+    for path in figures["plots"]:
+        assert Path(path).parent == tmp_path and Path(path).stat().st_size > 20_000
     saved = json.loads((tmp_path / "cylinder_fixed_evaluation.json").read_text())
     assert saved["overall"] == overall
 
@@ -109,7 +110,7 @@ def test_evaluate_command_marks_privileged_on_the_bone(tmp_path):
     assert figures["privileged"] is True
     assert figures["per_surface"][0]["status"] == "done"
     assert figures["overall"]["stress_spread_mpa"] is None  # one surface has no spread
-    assert sorted(figures["plots"]) == [
+    assert sorted(Path(p).name for p in figures["plots"]) == [
         "fig24_bone_privileged-pid_observations.png",
         "fig25_bone_privileged-pid_actions_rewards_stresses.png",
     ]

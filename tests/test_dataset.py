@@ -2,6 +2,7 @@
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -198,7 +199,7 @@ def test_config_mismatch_is_refused_unless_forced(tmp_path):
     assert_usage_error(run_cli(*args, "--episodes", "3", "--json"), "another config (differs in: episodes)")
     assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before  # nothing lost
     again = run_json(*args, "--episodes", "2")  # the same command resumes: nothing left to run
-    assert again["rollouts_run"] == 0 and again["shards_resumed"] == 1
+    assert again["rollouts_run"] == 0 and again["shards_resumed"] == 2  # two rollouts: shards of one
     forced = run_json(*args, "--episodes", "3", "--force")
     assert forced["rollouts_run"] == 3 and load_dataset(tmp_path).config["episodes"] == 3
 
@@ -214,13 +215,13 @@ def test_dataset_info_counts_coverage_and_plot(reference, tmp_path):
     assert extremes == pytest.approx((min(scales), max(scales)))
     assert 0.785 <= min(scales) and max(scales) <= 1.445
     assert sum(coverage["reward_zones"].values()) == pytest.approx(1.0)
-    assert (tmp_path / info["plots"][0]).stat().st_size > 20_000
+    assert Path(info["plots"][0]).parent == tmp_path and Path(info["plots"][0]).stat().st_size > 20_000
 
 
 @pytest.mark.parametrize(
     "extra,fragment",
     [
-        (["--episodes", "0"], "--episodes must be > 0, got 0"),
+        (["--episodes", "0"], "--episodes: 0 is not allowed; it must be an integer 1 …"),
         (["--episodes", "2", "--workers", "999"], "--workers must be between 1 and"),
         (["--episodes", "2", "--engine", "dask"], "unknown engine 'dask'"),
         (["--episodes", "2", "--geometry", "disc"], "unknown geometry 'disc'"),

@@ -202,9 +202,9 @@ def test_simulate_rejects_bad_input(extra: list[str], fragments: list[str]) -> N
 @pytest.mark.parametrize(
     ("rows", "fragments"),
     [
-        ("0,60\n0.5,70\n0.3,80\n", ["row 3", "0.3", "after 0.5", "increase"]),
-        ("0,60\n0.5,0\n", ["row 2", "0.0", "> 0 MPa"]),
-        ("0,60\n0.5,-5\n", ["row 2", "-5.0", "> 0 MPa"]),
+        ("0,60\n0.5,70\n0.3,80\n", ["line 4", "0.3", "after 0.5", "increase"]),  # file lines, header = 1
+        ("0,60\n0.5,0\n", ["line 3", "0.0", "> 0 MPa"]),
+        ("0,60\n0.5,-5\n", ["line 3", "-5.0", "> 0 MPa"]),
     ],
 )
 def test_flow_curves_that_are_not_monotone_or_positive_are_rejected(tmp_path: Path, rows: str,
@@ -224,9 +224,9 @@ def test_the_fe_api_raises_input_errors_naming_the_value() -> None:
         parse_mesh_size("20by32")
     with pytest.raises(InputError, match="-0.1"):
         SolverSettings(friction=-0.1)
-    with pytest.raises(InputError, match="row 2 has 0.0"):
+    with pytest.raises(InputError, match="point 2 has 0.0"):
         rate_independent_table(np.array([0.0, 0.0]), np.array([60.0, 60.0]))
-    with pytest.raises(InputError, match="row 1 has -1.0"):
+    with pytest.raises(InputError, match="point 1 has -1.0"):
         rate_independent_table(np.array([0.0, 1.0]), np.array([-1.0, 60.0]))
     flat = rate_independent_table(np.array([0.0, 2.0]), np.array([FLOW_STRESS_MPA] * 2))
     process = FEProcess(CYLINDER, FESettings(mesh="2x3", flow_curve=flat))

@@ -9,6 +9,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from forgerl.material.profiles import ConstantPeakStressPath, FixedProfile, LogisticProfile  # noqa: E402
 from forgerl.material.surface import TEST_RATES, FlowStressSurface  # noqa: E402
@@ -88,6 +89,7 @@ def plot_peak_histograms(peaks: np.ndarray, base_peaks: np.ndarray, out: Path) -
         ax.axvline(base, color="k", lw=1.2)
     ax.set_xlabel("peak stress (MPa)")
     ax.set_ylabel("surfaces")
+    ax.yaxis.set_major_locator(MaxNLocator(integer=True))  # a count: no ticks at 0.5 surfaces
     ax.set_title(f"peak stresses of {peaks.shape[0]} synthetic surfaces (lines: base model × 1.115)")
     ax.legend()
     return _save(fig, out)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -113,13 +114,20 @@ def flow_curve_grid(plastic_strain: np.ndarray) -> np.ndarray:
     return np.linspace(0.0, last, min(max(points, FLOW_CURVE_MIN_POINTS), FLOW_CURVE_MAX_POINTS))
 
 
-def rate_independent_table(plastic_strain: np.ndarray, stress_mpa: np.ndarray) -> YieldTable:
+def rate_independent_table(
+    plastic_strain: np.ndarray, stress_mpa: np.ndarray, lines: Sequence[int] | None = None
+) -> YieldTable:
     """A rate-independent YieldTable from a flow curve (plastic strain, stress in MPa).
 
     The curve is resampled linearly on the uniform grid of ``flow_curve_grid`` (from 0 to its last strain, as
     fine as the input's smallest step); before its first point the first stress is held. Raises InputError
-    naming the first non-increasing strain or non-positive stress.
+    naming the first non-increasing strain or non-positive stress by its file line (``lines``, one per point,
+    when the curve was read from a file) or its point number.
     """
+
+    def where(k: int) -> str:
+        return f"line {lines[k]}" if lines is not None else f"point {k + 1}"
+
     strain = np.asarray(plastic_strain, dtype=np.float64)
     stress = np.asarray(stress_mpa, dtype=np.float64)
     if strain.ndim != 1 or strain.shape != stress.shape or strain.size < 2:
@@ -130,13 +138,13 @@ def rate_independent_table(plastic_strain: np.ndarray, stress_mpa: np.ndarray) -
     if bad.size:
         k = int(bad[0]) + 1
         value, before = float(strain[k]), float(strain[k - 1])
-        raise InputError(f"flow-curve plastic strain must increase: row {k + 1} has {value!r} after {before!r}")
+        raise InputError(f"flow-curve plastic strain must increase: {where(k)} has {value!r} after {before!r}")
     if strain[0] < 0.0:
-        raise InputError(f"flow-curve plastic strain must be ≥ 0, got {float(strain[0])!r}")
+        raise InputError(f"flow-curve plastic strain must be ≥ 0: {where(0)} has {float(strain[0])!r}")
     nonpositive = np.flatnonzero(stress <= 0.0)
     if nonpositive.size:
         k = int(nonpositive[0])
-        raise InputError(f"flow-curve stress must be > 0 MPa: row {k + 1} has {float(stress[k])!r}")
+        raise InputError(f"flow-curve stress must be > 0 MPa: {where(k)} has {float(stress[k])!r}")
     grid = flow_curve_grid(strain)
     return YieldTable(
         plastic_strain=grid,
@@ -148,19 +156,28 @@ def rate_independent_table(plastic_strain: np.ndarray, stress_mpa: np.ndarray) -
 def load_flow_curve_csv(path: str | Path) -> YieldTable:
     """Read a CSV of (plastic strain, stress MPa) rows, an optional text header, into a rate-independent table."""
     try:
-        rows = [line for line in Path(path).read_text().splitlines() if line.strip()]
+        text = Path(path).read_text()
     except OSError as error:
         raise InputError(f"cannot read flow curve {str(path)!r}: {error.strerror}") from None
+    except UnicodeDecodeError:
+        raise InputError(f"flow curve {str(path)!r} is not a text file") from None
     values: list[tuple[float, float]] = []
-    for number, line in enumerate(rows, start=1):
+    lines: list[int] = []  # the file line of each data row, so every message counts lines the same way
+    header_allowed = True
+    for number, line in enumerate(text.splitlines(), start=1):
+        if not line.strip():
+            continue
         cells = [c.strip() for c in line.replace(";", ",").split(",")]
         try:
             values.append((float(cells[0]), float(cells[1])))
+            lines.append(number)
         except (ValueError, IndexError):
-            if number == 1 and not values:
+            if header_allowed:
+                header_allowed = False
                 continue  # header row
             raise InputError(f"flow curve {str(path)!r} line {number}: {line!r} is not two numbers") from None
+        header_allowed = False
     if not values:
         raise InputError(f"flow curve {str(path)!r} holds no data rows")
     strain, stress = np.array(values).T
-    return rate_independent_table(strain, stress)
+    return rate_independent_table(strain, stress, lines)
