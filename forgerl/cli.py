@@ -126,6 +126,7 @@ COMMAND_MODULES = (
     "forgerl.dataset.commands",
     "forgerl.surrogate.commands",
     "forgerl.rl.commands",
+    "forgerl.mpc.commands",
     "forgerl.benchmarks",
 )
 

@@ -9,9 +9,12 @@ measures), so it cannot read the element stress σ or any Process-internal ``inf
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Protocol
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 from forgerl.process import Geometry, PressMeasurement
+
+if TYPE_CHECKING:
+    from forgerl.material.surface import FlowStressSurface
 
 
 class Controller(Protocol):
@@ -28,4 +31,28 @@ class Controller(Protocol):
     def act(self, history: Sequence[PressMeasurement]) -> float:
         """Δv (mm/s) to add to the current die velocity, given every measurement of the episode so far
         (``Measurement``s instead for a privileged controller)."""
+        ...
+
+
+@runtime_checkable
+class SurfaceAware(Protocol):
+    """A privileged controller that is given the episode's true surface (the privileged MPC's model table).
+
+    ``forgerl.episode.run_episode`` calls ``see_surface`` right after ``reset`` for a controller that is
+    ``privileged`` *and* has it; a controller that is not privileged is never shown the surface, so a press
+    controller cannot become surface-aware by adding the method.
+    """
+
+    def see_surface(self, surface: FlowStressSurface) -> None:
+        """The episode's flow-stress surface (None for a Process that replaces it, e.g. an FE flow curve)."""
+        ...
+
+
+@runtime_checkable
+class Diagnosing(Protocol):
+    """A controller that reports figures about itself at the end of an episode (the MPC's solve times,
+    fallbacks, λ estimates); ``run_episode`` stores them in ``Trajectory.controller_figures``."""
+
+    def diagnostics(self) -> dict[str, Any]:
+        """JSON-ready figures of the episode just run."""
         ...

@@ -11,13 +11,14 @@ here imports the FE.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from forgerl.controller import Controller
+from forgerl.controller import Controller, Diagnosing, SurfaceAware
 from forgerl.process import (
     CONTROL_INTERVAL_S,
     NEGATIVE_VELOCITY_REWARD,
@@ -128,6 +129,8 @@ class Trajectory:
     :param rewards: reward of each interval (SPEC §5), including that of a failed one.
     :param status: one of ``STATUSES``.
     :param reason: why the episode failed (the Process's message), empty otherwise.
+    :param controller_figures: what a ``Diagnosing`` controller reported about itself (solve times, ...).
+    :param act_times_ms: wall time (ms) of each ``controller.act`` call: the compute per control step.
     """
 
     geometry: Geometry
@@ -140,6 +143,8 @@ class Trajectory:
     rewards: list[float] = field(default_factory=list)
     status: str = "truncated"
     reason: str = ""
+    controller_figures: dict[str, Any] = field(default_factory=dict)
+    act_times_ms: list[float] = field(default_factory=list)
 
     @property
     def episode_reward(self) -> float:
@@ -181,7 +186,8 @@ def run_episode(
 
     Fair information by construction: a controller that is not ``privileged`` is handed the history as
     ``PressMeasurement``s (t, F, v, d, done), so it cannot read σ or the Process's ``info``; a privileged one
-    gets the full ``Measurement``s.
+    gets the full ``Measurement``s, and a privileged ``SurfaceAware`` one (the privileged MPC) is also given the
+    surface itself, right after ``reset``.
 
     :param process: the press (FE, homogeneous or surrogate).
     :param controller: chooses Δv (mm/s) from the measurements so far.
@@ -201,11 +207,16 @@ def run_episode(
         global_scale=math.nan if surface is None else float(surface.global_scale),
     )
     controller.reset(geometry)
+    if controller.privileged and isinstance(controller, SurfaceAware):
+        controller.see_surface(surface)
     trajectory.measurements.append(process.reset(surface))
     seen: list[Measurement] | list[PressMeasurement]
     seen = trajectory.measurements if controller.privileged else [trajectory.measurements[0].press()]
     while len(trajectory.rewards) < limit:
-        step = transition(process, trajectory.measurements[-1], controller.act(seen), press_limit=press_limit)
+        start = time.perf_counter()
+        action = controller.act(seen)
+        trajectory.act_times_ms.append(1000.0 * (time.perf_counter() - start))
+        step = transition(process, trajectory.measurements[-1], action, press_limit=press_limit)
         trajectory.velocity_changes.append(step.velocity_change_mm_s)
         trajectory.rewards.append(step.reward)
         if step.measurement is not None:
@@ -217,4 +228,6 @@ def run_episode(
         if step.status is not None:
             trajectory.status, trajectory.reason = step.status, step.reason
             break
+    if isinstance(controller, Diagnosing):
+        trajectory.controller_figures = controller.diagnostics()
     return trajectory

@@ -180,9 +180,12 @@ CONTROLLERS = Registry(
         "fixed": "forgerl.controllers:FixedProfileController",
         "pid": "forgerl.controllers:press_pid",
         "privileged-pid": "forgerl.controllers:privileged_pid",
+        "mpc": "forgerl.mpc.controller:MPC",
+        "privileged-mpc": "forgerl.mpc.controller:PrivilegedMPC",
     },
 )
-"""Controllers; ``privileged-pid`` reads σ (a best-case reference, no press can run it)."""
+"""Controllers; ``privileged-pid`` and ``privileged-mpc`` read σ (best-case references, no press can run
+them; the privileged MPC is also given the surface); ``mpc`` plans on the surrogate from d, F, v only."""
 
 
 def register_backend(name: str, factory: str | Factory, *, replace: bool = False) -> None:

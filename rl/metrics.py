@@ -17,6 +17,11 @@ Definitions:
   cylinder and 19 MPa bone for the fixed profile).
 - **Total variation of the die velocity**: Σ|Δv| over the applied changes (mm/s), the press-wear figure.
 - **Episode reward**: the sum of the paper's interval rewards, including a failure penalty.
+- **Compute per control step**: wall time of each ``Controller.act`` call (ms), median and max.
+- **Controller figures** (``controller``, for controllers that report them, ``forgerl.controller.Diagnosing``):
+  the MPC's IPOPT solve times (ms) and failed solves (fallbacks to the shifted plan), and, for a controller
+  that estimates λ_global (``scale_estimates``, one per control step), its error against the surface's true
+  λ_global: final and median absolute error over the plastic intervals' steps.
 """
 
 from __future__ import annotations
@@ -43,6 +48,37 @@ def _share(values: np.ndarray) -> float | None:
     return float(values.mean()) if values.size else None
 
 
+def _median(values: Sequence[float]) -> float | None:
+    return float(np.median(values)) if len(values) else None
+
+
+def controller_figures(trajectory: Trajectory) -> dict[str, Any]:
+    """The figures a controller reported about itself (module docstring), summarised; {} when none."""
+    raw = trajectory.controller_figures
+    figures: dict[str, Any] = {}
+    if "solve_times_ms" in raw:
+        times = raw["solve_times_ms"]
+        figures.update(
+            solves=len(times),
+            fallbacks=int(raw["fallbacks"]),
+            solve_time_median_ms=_median(times),
+            solve_time_max_ms=max(times, default=None),
+        )
+    if raw.get("scale_estimates"):
+        estimates = np.asarray(raw["scale_estimates"])
+        # Step k's estimate is the one interval k is planned with; a failed last interval has a step but no
+        # measurement, so it is left out.
+        mask = plastic_mask(trajectory)
+        plastic = np.concatenate([mask, np.zeros(max(0, estimates.size - mask.size), bool)])[: estimates.size]
+        error = np.abs(estimates - trajectory.global_scale)
+        figures.update(
+            scale_estimate_final=float(estimates[-1]),
+            scale_error_final=float(error[-1]),
+            scale_error_median_plastic=_median(error[plastic].tolist()),
+        )
+    return figures
+
+
 def episode_metrics(trajectory: Trajectory) -> dict[str, Any]:
     """The per-episode figures of the module docstring (JSON-ready: ``None`` where undefined)."""
     a = trajectory.arrays()
@@ -61,6 +97,9 @@ def episode_metrics(trajectory: Trajectory) -> dict[str, Any]:
         "max_stress_mpa": float(a["sigma"].max()) if a["sigma"].size else None,
         "episode_reward": trajectory.episode_reward,
         "velocity_total_variation_mm_s": trajectory.velocity_total_variation_mm_s,
+        "compute_per_step_median_ms": _median(trajectory.act_times_ms),
+        "compute_per_step_max_ms": max(trajectory.act_times_ms, default=None),
+        "controller": controller_figures(trajectory),
     }
 
 
@@ -98,5 +137,23 @@ def summarise(trajectories: Sequence[Trajectory]) -> dict[str, Any]:
             "stress_spread_mpa": stress_spread_mpa(trajectories),
             "episode_reward_mean": float(np.mean([r["episode_reward"] for r in rows])),
             "velocity_total_variation_mean_mm_s": float(np.mean([r["velocity_total_variation_mm_s"] for r in rows])),
+            "compute_per_step_median_ms": _median([x for t in trajectories for x in t.act_times_ms]),
+            "compute_per_step_max_ms": max((x for t in trajectories for x in t.act_times_ms), default=None),
+            **_overall_controller_figures(trajectories),
         },
+    }
+
+
+def _overall_controller_figures(trajectories: Sequence[Trajectory]) -> dict[str, Any]:
+    """Solve times and fallbacks over every episode (controllers that report them only)."""
+    times = [x for t in trajectories for x in t.controller_figures.get("solve_times_ms", ())]
+    if not times:
+        return {}
+    fallbacks = sum(int(t.controller_figures.get("fallbacks", 0)) for t in trajectories)
+    return {
+        "solve_time_median_ms": _median(times),
+        "solve_time_max_ms": max(times),
+        "solves": len(times),
+        "fallbacks": fallbacks,
+        "fallback_share": fallbacks / len(times),
     }

@@ -227,7 +227,7 @@ def test_dataset_info_counts_coverage_and_plot(reference, tmp_path):
         (["--episodes", "2", "--backend", "abaqus"], "unknown backend 'abaqus'"),
         (["--episodes", "2", "--backend-arg", "mesh=6x10"], "unknown argument 'mesh' for backend homogeneous"),
         (["--episodes", "2", "--controller-arg", "kp=1"], "--controller-arg kp needs a --controller"),
-        (["--episodes", "2", "--controller", "mpc"], "unknown controller 'mpc'"),
+        (["--episodes", "2", "--controller", "bang-bang"], "unknown controller 'bang-bang'"),
         (["--episodes", "2"], "is not empty and holds no dataset manifest"),
     ],
 )

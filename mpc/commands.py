@@ -1,0 +1,59 @@
+"""Subcommands of the MPC stage: ``report``."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+from forgerl.cli import Command, add_backend_arguments, backend_from_args
+from forgerl.errors import InputError
+from forgerl.process import GEOMETRIES
+
+
+def _configure(p: argparse.ArgumentParser) -> None:
+    from forgerl.mpc.report import REPORT_CONTROLLERS
+
+    p.add_argument("--geometry", required=True, help=f"one of: {', '.join(GEOMETRIES)}")
+    p.add_argument("--surfaces", default="test",
+                   help="'test' (the five test scales) or N random surfaces in λ 0.95 … 1.28 (default test)")
+    p.add_argument("--controllers", default=",".join(REPORT_CONTROLLERS),
+                   help=f"comma-separated rows (default: {', '.join(REPORT_CONTROLLERS)})")
+    p.add_argument("--model", help="surrogate of the MPCs: a model file or train-surrogate run folder "
+                                   "(default: the shipped one)")
+    add_backend_arguments(p)
+    p.add_argument("--workers", type=int, default=1, help="episodes run in parallel (default 1)")
+    p.add_argument("--out", type=Path, required=True, help="folder of report.md, report.json, figures, cache")
+
+
+def _run(args: argparse.Namespace) -> dict[str, Any]:
+    from forgerl.mpc.report import report_surfaces, run_report, write_report
+
+    start = time.perf_counter()
+    if args.geometry not in GEOMETRIES:
+        raise InputError(f"unknown geometry {args.geometry!r}; allowed: {', '.join(GEOMETRIES)}")
+    controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    if not controllers:
+        raise InputError("--controllers lists no controller")
+    backend, backend_kwargs = backend_from_args(args)
+    surfaces = report_surfaces(args.surfaces, args.seed)
+    args.out.mkdir(parents=True, exist_ok=True)
+    run = run_report(args.out, args.geometry, controllers, surfaces, backend=backend, backend_kwargs=backend_kwargs,
+                     model=args.model, workers=args.workers, progress=not args.json)
+    settings = {"backend": backend, "backend_kwargs": backend_kwargs, "surfaces": args.surfaces, "seed": args.seed,
+                "model": args.model or "shipped", "controllers": controllers}
+    report = write_report(args.out, args.geometry, run, surfaces, settings)
+    report["wall_time_s"] = time.perf_counter() - start
+    return report
+
+
+def _summary(report: dict[str, Any]) -> str:
+    return (f"{report['geometry']} report: {report['episodes_run']} episodes run, {report['episodes_cached']} cached, "
+            f"{report['wall_time_s']:.1f} s\n{report['paragraph']}")
+
+
+COMMANDS = [
+    Command("report", "run every controller on the same surfaces and write the comparison report", _configure, _run,
+            _summary)
+]

@@ -1,0 +1,187 @@
+"""The MPC: band on the homogeneous process, the λ estimator, the fallback path, the privileged hook, bad input."""
+
+import numpy as np
+import pytest
+
+from forgerl.episode import draw_surface, run_episode
+from forgerl.errors import InputError
+from forgerl.material.surface import base_surface
+from forgerl.mpc.estimator import PRIOR_SCALE, ScaleEstimator
+from forgerl.process import CYLINDER
+from forgerl.registry import make_controller, make_process
+from forgerl.rl.metrics import episode_metrics
+from forgerl.surrogate import model as M
+from forgerl.surrogate.artifact import Surrogate
+from forgerl.surrogate.train import TrainSettings, structure_for
+from tests.cli import assert_usage_error, run_cli
+
+
+def homogeneous_grey_box(geometry):
+    """A grey-box model whose heads are constant: every strain ratio 1, stress factor 1, force weights 1/K, so
+    it is homogeneous compression of one block with the nominal area (the cylinder's homogeneous Process up to
+    the table's plastic-strain offset σ/E and its bilinear interpolation): a model whose truth is known."""
+    s = structure_for(geometry, TrainSettings(family="grey"))
+    weights = M.initial_weights(s, np.random.default_rng(0))
+    weights["w2"][:] = 0.0
+    n = s.state_size + 2
+    return Surrogate(geometry.name, s, weights, np.full(n, -1e3), np.full(n, 1e3), "0" * 64, {})
+
+
+@pytest.fixture(scope="module")
+def model_path(tmp_path_factory):
+    path = tmp_path_factory.mktemp("mpc") / "cylinder_homogeneous.npz"
+    homogeneous_grey_box(CYLINDER).save(path)
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def homogeneous_episode(model_path):
+    """The measured-signals MPC on the homogeneous cylinder, unroughened surface at a known λ = 1.2."""
+    controller = make_controller("mpc", {"model": model_path})
+    return run_episode(make_process(CYLINDER, "homogeneous"), controller, base_surface(1.6, 1.2))
+
+
+def test_mpc_holds_the_band_on_the_homogeneous_cylinder(homogeneous_episode):
+    figures = episode_metrics(homogeneous_episode)
+    assert figures["status"] == "done"
+    assert figures["share_within_2_mpa"] >= 0.95
+    assert figures["max_stress_mpa"] <= 63.5
+    solves = homogeneous_episode.controller_figures
+    assert solves["fallbacks"] <= 0.01 * len(solves["solve_times_ms"])
+    assert np.median(solves["solve_times_ms"]) <= 50.0
+
+
+def test_estimator_recovers_the_known_scale(homogeneous_episode):
+    estimates = np.array(homogeneous_episode.controller_figures["scale_estimates"])
+    assert estimates[0] == PRIOR_SCALE  # nothing measured yet
+    # From a quarter of the stroke on, the fit is within 1 % of the true 1.2 (the rest is the table's σ/E shift).
+    assert np.all(np.abs(estimates[len(estimates) // 4 :] - 1.2) <= 0.012)
+    figures = episode_metrics(homogeneous_episode)
+    assert abs(figures["controller"]["scale_estimate_final"] - 1.2) <= 0.012
+
+
+def test_scale_estimator_is_the_least_squares_fit():
+    estimator = ScaleEstimator(window=3)
+    for measured, model in ((10.0, 9.0), (1.0, 1.0), (24.0, 20.0), (36.0, 30.0)):
+        estimator.add(measured, model)
+    # Only the last three pairs are in the window.
+    assert estimator.estimate == pytest.approx((1 + 24 * 20 + 36 * 30) / (1 + 400 + 900))
+
+
+def test_privileged_mpc_beats_the_privileged_pid_on_the_homogeneous_cylinder(model_path):
+    surface = draw_surface(CYLINDER, 3, 1.28)
+    process = make_process(CYLINDER, "homogeneous")
+    mpc = episode_metrics(run_episode(process, make_controller("privileged-mpc", {"model": model_path}), surface))
+    pid = episode_metrics(run_episode(process, make_controller("privileged-pid"), surface))
+    assert mpc["share_within_2_mpa"] >= 0.95
+    assert mpc["processing_time_s"] <= pid["processing_time_s"]
+
+
+def test_a_failing_solve_falls_back_to_the_shifted_plan(model_path):
+    # One IPOPT iteration never converges: every solve fails, the plan is the shifted one (all zeros from the
+    # start), so the press holds its velocity, and the episode goes on.
+    controller = make_controller("mpc", {"model": model_path, "max_iterations": 1})
+    trajectory = run_episode(make_process(CYLINDER, "homogeneous"), controller, base_surface(1.6, 1.1), max_steps=6)
+    figures = trajectory.controller_figures
+    assert figures["fallbacks"] == len(figures["solve_times_ms"]) == 6
+    assert trajectory.velocity_changes == [0.0] * 6
+    assert trajectory.status == "truncated"
+
+
+def test_only_privileged_controllers_see_the_surface():
+    seen = []
+
+    class Peeking:
+        name, privileged = "peek", False
+
+        def reset(self, geometry):
+            pass
+
+        def see_surface(self, surface):
+            seen.append(surface)
+
+        def act(self, history):
+            return 0.0
+
+    surface = base_surface(1.6, 1.0)
+    run_episode(make_process(CYLINDER, "homogeneous"), Peeking(), surface, max_steps=2)
+    assert seen == []
+    Peeking.privileged = True
+    run_episode(make_process(CYLINDER, "homogeneous"), Peeking(), surface, max_steps=2)
+    assert seen == [surface]
+
+
+@pytest.mark.parametrize(
+    ("argument", "fragment"),
+    [("horizon=0", "horizon"), ("velocity_change_limit_mm_s=-0.001", "velocity_change_limit_mm_s"),
+     ("min_velocity_mm_s=-1", "min_velocity_mm_s"), ("progress_weight=-1", "progress_weight")],
+)
+def test_bad_mpc_settings_are_one_line_and_exit_2(argument, fragment):
+    result = run_cli("evaluate", "--geometry", "cylinder", "--controller", "mpc", "--backend", "homogeneous",
+                     "--controller-arg", argument, "--json")
+    assert_usage_error(result, fragment)
+
+
+def test_a_missing_model_or_one_of_the_other_geometry_is_one_line(tmp_path):
+    assert_usage_error(run_cli("evaluate", "--geometry", "cylinder", "--controller", "mpc", "--backend", "homogeneous",
+                               "--controller-arg", f"model={tmp_path / 'none.npz'}", "--json"), "no surrogate at")
+    from forgerl.process import BONE
+
+    homogeneous_grey_box(BONE).save(tmp_path / "bone.npz")
+    assert_usage_error(run_cli("evaluate", "--geometry", "cylinder", "--controller", "mpc", "--backend", "homogeneous",
+                               "--controller-arg", f"model={tmp_path / 'bone.npz'}", "--json"), "not of the cylinder")
+
+
+def test_a_limit_above_the_press_limit_is_refused(model_path):
+    controller = make_controller("mpc", {"model": model_path, "velocity_change_limit_mm_s": 0.01})
+    with pytest.raises(InputError, match="press limit"):
+        controller.reset(CYLINDER)
+
+
+def _report(out, model, *extra):
+    return run_cli("report", "--geometry", "cylinder", "--backend", "homogeneous", "--surfaces", "2",
+                   "--controllers", "constant-rate,pid,mpc,ddpg-nonexistent", "--model", model, "--out", str(out),
+                   *extra, "--json")
+
+
+def test_report_caches_and_reruns_only_what_is_missing(tmp_path, model_path):
+    import json
+
+    first = _report(tmp_path, model_path)
+    assert first.returncode == 0, first.stderr
+    report = json.loads(first.stdout)
+    assert (report["episodes_run"], report["episodes_cached"]) == (6, 0)
+    assert "ddpg-nonexistent" in report["unavailable"]
+    rows = {r["controller"]: r for r in report["rows"]}
+    assert rows["mpc"]["share_within_2_mpa"] >= 0.95
+    assert rows["constant-rate"]["processing_time_mean_s"] == pytest.approx(615.39, abs=0.01)
+    for name in ("report.md", "report.json", *report["figures"]):
+        assert (tmp_path / name).is_file()
+    again = json.loads(_report(tmp_path, model_path).stdout)
+    assert (again["episodes_run"], again["episodes_cached"]) == (0, 6)
+    assert again["rows"] == report["rows"]
+    # The key is the model's content, not its path: a copy is cached, a changed model runs the MPC again.
+    copy = tmp_path / "copy.npz"
+    copy.write_bytes(open(model_path, "rb").read())
+    assert json.loads(_report(tmp_path, str(copy)).stdout)["episodes_run"] == 0
+    changed = homogeneous_grey_box(CYLINDER)
+    changed.weights["b2"][0] += 0.01
+    changed.save(tmp_path / "changed.npz")
+    assert json.loads(_report(tmp_path, str(tmp_path / "changed.npz")).stdout)["episodes_run"] == 2
+
+
+def test_report_completes_when_a_controller_fails(tmp_path):
+    import json
+
+    result = _report(tmp_path, str(tmp_path / "no_such_model.npz"))
+    assert result.returncode == 0, result.stderr
+    rows = {r["controller"]: r for r in json.loads(result.stdout)["rows"]}
+    assert rows["mpc"]["statuses"] == ["controller_failed"] * 2
+    assert "no surrogate at" in rows["mpc"]["failures"][0]
+    assert rows["pid"]["statuses"] == ["done", "done"]
+    assert "controller_failed" in (tmp_path / "report.md").read_text()
+
+
+def test_report_bad_surfaces_is_one_line():
+    assert_usage_error(run_cli("report", "--geometry", "cylinder", "--surfaces", "-3", "--out", "unused", "--json"),
+                       "--surfaces")
