@@ -133,7 +133,9 @@ COMMAND_MODULES = (
     "forgerl.material.commands",
     "forgerl.fe.commands",
     "forgerl.dataset.commands",
+    "forgerl.surrogate.commands",
     "forgerl.rl.commands",
+    "forgerl.mpc.commands",
     "forgerl.benchmarks",
 )
 
