@@ -133,6 +133,7 @@ COMMAND_MODULES = (
     "forgerl.material.commands",
     "forgerl.fe.commands",
     "forgerl.dataset.commands",
+    "forgerl.surrogate.commands",
     "forgerl.rl.commands",
     "forgerl.benchmarks",
 )

@@ -345,18 +345,16 @@ def interval_step_ends(geometry: Geometry, displacement_mm: float, die_velocity_
 NEGATIVE_VELOCITY_REWARD = -1000.0
 
 
-def reward(element_stress_mpa: float, die_velocity_mm_s: float) -> float:
-    """Paper Eq. 20 on Δσ = σ − 61 MPa; a negative die velocity gives −1000 (and ends the episode)."""
-    if die_velocity_mm_s < 0.0:
-        return NEGATIVE_VELOCITY_REWARD
-    delta = element_stress_mpa - GOAL_STRESS_MPA
-    if abs(delta) <= 2.0:
-        return 3.0
-    if abs(delta) <= 5.0:
-        return 1.0
-    if delta < -5.0:
-        return 0.0
-    return -30.0
+def reward(element_stress_mpa: Any, die_velocity_mm_s: Any) -> Any:
+    """Paper Eq. 20 on Δσ = σ − 61 MPa; a negative die velocity gives −1000 (and ends the episode).
+
+    Scalars give a float; arrays (a batch of envs) give an array, element by element.
+    """
+    delta = np.asarray(element_stress_mpa, dtype=np.float64) - GOAL_STRESS_MPA
+    size = np.abs(delta)
+    banded = np.where(size <= 2.0, 3.0, np.where(size <= 5.0, 1.0, np.where(delta < -5.0, 0.0, -30.0)))
+    value = np.where(np.asarray(die_velocity_mm_s) < 0.0, NEGATIVE_VELOCITY_REWARD, banded)
+    return float(value) if value.ndim == 0 else value
 
 
 def terminated(m: Measurement) -> bool:

@@ -124,9 +124,10 @@ class FlowStressSurface:
         """
         e, rate = np.broadcast_arrays(np.asarray(strain, dtype=float), np.asarray(strain_rate, dtype=float))
         base = flow_stress(e, rate, self.material)
-        return self.global_scale * base * self._roughness_at(e, rate)
+        return self.global_scale * base * self.roughness_at(e, rate)
 
-    def _roughness_at(self, e: np.ndarray, rate: np.ndarray) -> np.ndarray:
+    def roughness_at(self, e: np.ndarray, rate: np.ndarray) -> np.ndarray:
+        """The rough layers' product L1·L2·L3 at true strains ``e`` and rates ``rate`` (1/s), same shapes."""
         e_pos = _grid_position(e, self.strain[0], self.strain[1] - self.strain[0], self.strain.size)
         log_rate = np.log(self.strain_rate)
         r_pos = _grid_position(np.log(rate), log_rate[0], log_rate[1] - log_rate[0], log_rate.size)

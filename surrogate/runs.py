@@ -1,0 +1,151 @@
+"""``train-surrogate`` and ``eval-surrogate`` as functions: a run folder in, figures out.
+
+A training run folder holds ``settings.json`` (the settings, seed, dataset folder, config and hash, the
+split's rollout ids), ``losses.csv`` (loss per iteration), ``model.npz`` (``forgerl.surrogate.artifact``) and
+``metrics.json`` (the held-out open-loop figures at the end of training). The same command with the same data
+and seed reproduces the model bit for bit on the same machine.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from forgerl.errors import InputError
+from forgerl.files import write_atomically
+from forgerl.surrogate import data as D
+from forgerl.surrogate import evaluate as E
+from forgerl.surrogate.artifact import MODEL_FILE, Surrogate, load
+from forgerl.surrogate.train import TrainSettings, fit, monitored_range, structure_for
+
+RUN_FILES = ("settings.json", "losses.csv", MODEL_FILE, "metrics.json")
+
+
+def _check_out(out: Path, force: bool) -> None:
+    """Refuse, before any work, an output that is a file or a folder holding something else."""
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out} is a file; a folder is expected")
+    if out.is_dir() and any(out.iterdir()) and not force:
+        if not (out / MODEL_FILE).exists():
+            raise InputError(f"--out {out} is a non-empty folder that holds no surrogate run; choose another")
+        raise InputError(f"--out {out} holds a surrogate run already; pass --force to replace it")
+    parent = out.parent if not out.exists() else out
+    if not parent.exists():
+        raise InputError(f"--out {out}: its parent folder {parent} does not exist")
+
+
+def _intervals_with_progress(dataset: Any, geometry: Any, ids: list[int], label: str, progress: bool) -> D.Intervals:
+    """Intervals of these rollouts, a progress bar over the surface redraws (the slow part)."""
+    chunks = [ids[i : i + 10] for i in range(0, len(ids), 10)]
+    parts = [D.intervals(dataset, geometry, chunk) for chunk in tqdm(chunks, desc=label, disable=not progress)]
+    return D.concatenate(parts)
+
+
+def train_run(
+    data: Path, out: Path, settings: TrainSettings, *, force: bool = False, progress: bool = True
+) -> dict[str, Any]:
+    """Train one surrogate into ``out`` (module docstring); returns the figures printed by the command."""
+    dataset, geometry = D.load(data)
+    _check_out(out, force)
+    start = time.perf_counter()
+    train_ids, held_ids = D.split(dataset, settings.seed)
+    train = _intervals_with_progress(dataset, geometry, train_ids, "surfaces (train)", progress)
+    held = _intervals_with_progress(dataset, geometry, held_ids, "surfaces (held out)", progress)
+    prepared = time.perf_counter() - start
+    groups = tuple(c.removeprefix("sigma_") if c != "sigma" else "chosen" for c in D.GROUP_COLUMNS[geometry.name])
+    structure = structure_for(geometry, groups, settings)
+    weights, losses, fit_time = fit(structure, train, settings, progress=progress)
+    low, high = monitored_range(structure, weights, train)
+    dataset_hash = D.dataset_hash(data)
+    meta = {
+        "settings": settings.to_json(),
+        "dataset": {"config": dataset.config, "train_rollouts": len(train_ids), "held_out_ids": held_ids},
+        "regenerate": f"forgerl train-surrogate --data DATA --family {settings.family} --seed {settings.seed} "
+        f"--iterations {settings.iterations} --out MODEL_DIR",
+    }
+    surrogate = Surrogate(geometry.name, structure, weights, low, high, dataset_hash, meta)
+    metrics = E.error_table(held, E.open_loop(surrogate, held))
+    figures = {
+        "geometry": geometry.name,
+        "family": settings.family,
+        "out": str(out),
+        "train_rollouts": len(train_ids),
+        "held_out_rollouts": len(held_ids),
+        "train_intervals": train.size,
+        "prepare_time_s": prepared,
+        "fit_time_s": fit_time,
+        "total_time_s": time.perf_counter() - start,
+        "final_loss": losses[-1],
+        "model_bytes": len(surrogate.to_bytes()),
+        "held_out": {k: metrics[k] for k in ("all", "in_range", "out_of_range")},
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    _write_json(out / "settings.json", {**meta, "dataset_folder": str(data), "dataset_hash": dataset_hash,
+                                        "train_ids": train_ids})
+    _write_losses(out / "losses.csv", losses)
+    surrogate.save(out / MODEL_FILE)
+    _write_json(out / "metrics.json", {**figures, "per_family": metrics["per_family"]})
+    return figures
+
+
+def _write_json(path: Path, value: Any) -> None:
+    text = json.dumps(value, indent=1, sort_keys=True)
+    write_atomically(path, lambda tmp: tmp.write_text(text))
+
+
+def _write_losses(path: Path, losses: list[float]) -> None:
+    buffer = io.StringIO()
+    writer = csv.writer(buffer)
+    writer.writerow(["iteration", "loss"])
+    writer.writerows([i, f"{v:.8g}"] for i, v in enumerate(losses))
+    write_atomically(path, lambda tmp: tmp.write_text(buffer.getvalue()))
+
+
+def evaluate_run(
+    model: Path,
+    data: Path,
+    *,
+    plot: Path | None = None,
+    closed_loop: bool = True,
+    workers: int = 1,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Every figure of ``forgerl.surrogate.evaluate`` for a model on a dataset.
+
+    On the dataset the model was trained on, the held-out rollouts are those of its split; on any other
+    dataset of the same geometry every rollout is new to the model.
+    """
+    dataset, geometry = D.load(data)
+    surrogate = load(model, geometry.name)
+    if plot is not None and plot.exists() and not plot.is_dir():
+        raise InputError(f"--plot {plot} is a file; a folder is expected")
+    same = D.dataset_hash(data) == surrogate.dataset_hash
+    ids = surrogate.meta["dataset"]["held_out_ids"] if same else [r["rollout_id"] for r in dataset.rollouts]
+    held = _intervals_with_progress(dataset, geometry, ids, "surfaces", progress)
+    prediction = E.open_loop(surrogate, held)
+    errors = E.error_table(held, prediction)
+    step = E.error_table(held, E.one_step(surrogate, held))
+    figures: dict[str, Any] = {
+        "geometry": geometry.name,
+        "family": surrogate.family,
+        "model": str(model),
+        "evaluated_on": "held-out split" if same else "every rollout (another dataset)",
+        "open_loop": {k: errors[k] for k in ("all", "in_range", "out_of_range", "per_family")},
+        "one_step": {k: step[k] for k in ("all", "in_range", "out_of_range", "per_family")},
+        "out_of_distribution_share": float(np.mean(prediction["ood"])),
+        "max_displacement_mismatch_mm": float(np.max(np.abs(prediction["d"] - (held.d0 + held.v * held.dt)))),
+    }
+    loop = None
+    if closed_loop:
+        loop = E.closed_loop(surrogate, workers=workers)
+        figures["closed_loop"] = loop["controllers"]
+    if plot is not None:
+        figures["plots"] = E.plot(held, prediction, errors, loop, plot)
+    return figures
