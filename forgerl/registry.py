@@ -164,11 +164,13 @@ BACKENDS = Registry(
     {
         "fe": "forgerl.fe.process:fe_process",
         "homogeneous": "forgerl.material.homogeneous:HomogeneousProcess",
+        "surrogate": "forgerl.surrogate.process:surrogate_process",
     },
     leading=("geometry",),
 )
-"""Process backends: the implicit FE (``forgerl.fe.process.fe_process``) and the analytic homogeneous
-stand-in (``forgerl.material.homogeneous.HomogeneousProcess``, argument ``stress_factor``)."""
+"""Process backends: the implicit FE (``forgerl.fe.process.fe_process``), the analytic homogeneous stand-in
+(``forgerl.material.homogeneous.HomogeneousProcess``, argument ``stress_factor``) and the learned surrogate
+(``forgerl.surrogate.process.surrogate_process``, argument ``model``: a path, default the shipped one)."""
 
 CONTROLLERS = Registry(
     "controller",

@@ -22,9 +22,12 @@ from forgerl.errors import InputError
 from forgerl.process import Geometry, geometry_by_name
 from forgerl.surrogate.tables import yield_table
 
-GROUP_COLUMNS = {"cylinder": ("sigma",), "bone": ("sigma_base", "sigma_shaft")}
-"""Interval columns of each geometry's measured groups (their names without ``sigma_``; the cylinder's one
-group is the chosen element)."""
+
+def group_columns(geometry: Geometry) -> tuple[str, ...]:
+    """Interval columns of the geometry's measured groups: ``sigma_<group>`` for several groups, ``sigma``
+    for one (the cylinder's chosen element)."""
+    groups = geometry.stress_groups
+    return ("sigma",) if len(groups) == 1 else tuple(f"sigma_{g}" for g in groups)
 
 HOLDOUT_FRACTION = 0.2
 """Share of the surface seeds held out of fitting (the issue's split)."""
@@ -107,7 +110,7 @@ def intervals(dataset: Dataset, geometry: Geometry, rollout_ids: list[int]) -> I
     """The intervals of these rollouts with their yield tables."""
     by_id = {r["rollout_id"]: r for r in dataset.rollouts}
     ids = dataset.intervals["rollout_id"]
-    columns = GROUP_COLUMNS[geometry.name]
+    columns = group_columns(geometry)
     kept = [i for i in rollout_ids if np.any(ids == i)]
     bounds = np.searchsorted(ids, [(i, i + 1) for i in kept])
     pieces: dict[str, list[np.ndarray]] = {k: [] for k in ("row", "first", "d0", "v", "dt", "F", "eps", "groups")}

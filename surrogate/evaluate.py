@@ -133,9 +133,9 @@ def error_table(iv: Intervals, prediction: dict[str, np.ndarray]) -> dict[str, A
 
 def closed_loop(surrogate: Surrogate, *, workers: int = 1, mesh: str | None = None, seed: int = 0) -> dict[str, Any]:
     """The baselines on the surrogate and on the FE, five test surfaces each (module docstring)."""
-    from forgerl.controllers import controller_by_name
     from forgerl.episode import draw_surface
-    from forgerl.fe.surface import TEST_SCALES, surface_seeds
+    from forgerl.material.surface import TEST_SCALES, surface_seeds
+    from forgerl.registry import make_controller
     from forgerl.rl.evaluate import evaluate
     from forgerl.rl.metrics import summarise
 
@@ -145,9 +145,10 @@ def closed_loop(surrogate: Surrogate, *, workers: int = 1, mesh: str | None = No
     table: dict[str, Any] = {}
     runs: dict[str, dict[str, list[Trajectory]]] = {}
     for name in CLOSED_LOOP_CONTROLLERS:
-        fe = evaluate(geometry.name, name, TEST_SCALES, backend="fe", mesh=mesh, seed=seed, workers=workers)
+        fe = evaluate(geometry.name, name, TEST_SCALES, backend="fe", backend_kwargs={"mesh": mesh}, seed=seed,
+                      workers=workers)
         model = [
-            run_episode(process, controller_by_name(name), draw_surface(geometry, s, x))
+            run_episode(process, make_controller(name), draw_surface(geometry, s, x))
             for s, x in zip(seeds, TEST_SCALES, strict=True)
         ]
         runs[name] = {"fe": fe, "surrogate": model}

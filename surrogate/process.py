@@ -28,7 +28,7 @@ from forgerl.surrogate.ops import NumpyOps, TorchOps
 from forgerl.surrogate.tables import TABLE_SIZE, numpy_lookup, torch_lookup, yield_table
 
 if TYPE_CHECKING:
-    from forgerl.fe.surface import FlowStressSurface
+    from forgerl.material.surface import FlowStressSurface
 
 OOD_MARGIN = 0.05
 """Share of a monitored feature's training span it may exceed before the interval is flagged."""
@@ -244,3 +244,11 @@ class BatchedSurrogate:
             done=self.done.copy(),
             out_of_distribution=self._bounds.outside(features),
         )
+
+
+def surrogate_process(geometry: Geometry, model: str | None = None) -> SurrogateProcess:
+    """The ``surrogate`` backend of ``forgerl.registry``: the shipped model of the geometry (``model`` None or
+    ``"shipped"``) or the one at ``model`` (a model file or a ``train-surrogate`` run folder)."""
+    from forgerl.surrogate.artifact import resolve
+
+    return SurrogateProcess(resolve(model, geometry.name), geometry)

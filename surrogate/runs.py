@@ -59,8 +59,7 @@ def train_run(
     train = _intervals_with_progress(dataset, geometry, train_ids, "surfaces (train)", progress)
     held = _intervals_with_progress(dataset, geometry, held_ids, "surfaces (held out)", progress)
     prepared = time.perf_counter() - start
-    groups = tuple(c.removeprefix("sigma_") if c != "sigma" else "chosen" for c in D.GROUP_COLUMNS[geometry.name])
-    structure = structure_for(geometry, groups, settings)
+    structure = structure_for(geometry, settings)
     weights, losses, fit_time = fit(structure, train, settings, progress=progress)
     low, high = monitored_range(structure, weights, train)
     dataset_hash = D.dataset_hash(data)

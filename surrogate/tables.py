@@ -19,10 +19,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from forgerl.fe.material import MaterialParameters, flow_stress
+from forgerl.material.material import MaterialParameters, flow_stress
 
 if TYPE_CHECKING:
-    from forgerl.fe.surface import FlowStressSurface
+    from forgerl.material.surface import FlowStressSurface
 
 PLASTIC_STRAIN_GRID = np.linspace(0.0, 1.6, 801)
 """Equivalent plastic strain of the table's rows (the surfaces' strain range, SPEC §1)."""

@@ -73,18 +73,16 @@ class TrainSettings:
         return asdict(self)
 
 
-def structure_for(geometry: Geometry, groups: tuple[str, ...], settings: TrainSettings) -> M.Structure:
-    """The model structure of a geometry: its dimensions and the homogeneous reference area at d = 0."""
-    from forgerl.fe.homogeneous import nominal_contact_area_mm2
-
+def structure_for(geometry: Geometry, settings: TrainSettings) -> M.Structure:
+    """The model structure of a geometry: its dimensions, measured groups and the nominal area at d = 0."""
     return M.Structure(
         family=settings.family,
         half_height_mm=geometry.half_height_mm,
         stroke_mm=geometry.stroke_mm,
         initial_velocity_mm_s=geometry.initial_velocity_mm_s,
-        reference_area_mm2=nominal_contact_area_mm2(geometry, 0.0),
+        reference_area_mm2=geometry.nominal_area_mm2(0.0),
         force_scale_n=geometry.force_scale_n,
-        groups=groups,
+        groups=geometry.stress_groups,
         force_points=settings.force_points,
         hidden=settings.hidden,
         ensemble=settings.ensemble,

@@ -24,7 +24,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvObs, VecEnvStepReturn
 
-from forgerl.episode import MAX_EPISODE_STEPS, draw_surface
+from forgerl.episode import draw_surface
 from forgerl.errors import InputError
 from forgerl.process import NEGATIVE_VELOCITY_REWARD, reward
 from forgerl.surrogate.artifact import Surrogate
@@ -85,7 +85,7 @@ class SurrogateVecEnv(VecEnv):
         self.batch = BatchedSurrogate(surrogate, n_envs)
         self.geometry = self.batch.geometry
         self.scale_range = (float(lo), float(hi))
-        self.max_steps = MAX_EPISODE_STEPS[self.geometry.name] if max_steps is None else int(max_steps)
+        self.max_steps = self.geometry.max_episode_steps if max_steps is None else int(max_steps)
         self._rng = np.random.default_rng(seed)
         pool = None if pool_size is None else self._rng.integers(0, 2**31 - 1, pool_size).tolist()
         self.pool = SurfacePool(self.geometry, pool)

@@ -11,11 +11,11 @@ from forgerl.registry import BACKENDS, Registry, make_process, parse_arguments, 
 
 
 def test_backend_names_and_arguments():
-    assert BACKENDS.names() == ("fe", "homogeneous")
+    assert BACKENDS.names() == ("fe", "homogeneous", "surrogate")
     assert make_process(CYLINDER, "fe", {"mesh": "6x10"}).mesh.n_elements == 60
     assert make_process(CYLINDER, "fe", {"mesh": "6x10", "friction": 0.2}).settings.solver.friction == 0.2
     assert make_process(CYLINDER, "homogeneous", {"stress_factor": 1.2}).stress_factor == 1.2
-    with pytest.raises(InputError, match="unknown backend 'abaqus'; allowed: fe, homogeneous"):
+    with pytest.raises(InputError, match="unknown backend 'abaqus'; allowed: fe, homogeneous, surrogate"):
         make_process(CYLINDER, "abaqus")
     with pytest.raises(InputError, match="unknown argument 'mesh' for backend homogeneous; allowed: stress_factor"):
         make_process(CYLINDER, "homogeneous", {"mesh": "6x10"})

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import torch
 
-from forgerl.controllers import controller_by_name
 from forgerl.dataset.generate import DatasetConfig, generate
 from forgerl.episode import draw_surface, run_episode
 from forgerl.errors import InputError
 from forgerl.process import BONE, CYLINDER
+from forgerl.registry import make_controller
 from forgerl.rl.env import CompressionEnv
 from forgerl.surrogate import model as M
 from forgerl.surrogate.artifact import SCHEMA_VERSION, Surrogate, load
@@ -23,12 +23,10 @@ from forgerl.surrogate.train import TrainSettings, structure_for
 from forgerl.surrogate.vec_env import SurrogateVecEnv
 from tests.cli import assert_usage_error, run_cli
 
-GROUPS = {"cylinder": ("chosen",), "bone": ("base", "shaft")}
-
 
 def random_surrogate(geometry, family, seed=0):
     """A model with random weights (larger than the initial ones, so every path matters)."""
-    s = structure_for(geometry, GROUPS[geometry.name], TrainSettings(family=family, hidden=16, ensemble=3))
+    s = structure_for(geometry, TrainSettings(family=family, hidden=16, ensemble=3))
     rng = np.random.default_rng(seed)
     weights = {k: v + 0.3 * rng.standard_normal(v.shape) for k, v in M.initial_weights(s, rng).items()}
     n = len(M.monitored_features(s, NumpyOps, np.zeros((s.state_size, 1)), _kin(s, 0.0, 0.01)))
@@ -140,7 +138,7 @@ def test_surrogate_process_runs_controllers_and_branches():
     surrogate = random_surrogate(CYLINDER, "grey", seed=2)
     process = SurrogateProcess(surrogate)
     surface = draw_surface(CYLINDER, 4, 1.1)
-    trajectory = run_episode(process, controller_by_name("fixed"), surface)
+    trajectory = run_episode(process, make_controller("fixed"), surface)
     assert trajectory.status == "done"
     assert trajectory.measurements[-1].displacement_mm == CYLINDER.stroke_mm
     process.reset(surface)
