@@ -10,12 +10,10 @@ to the paper's LS-Dyna time and the project's goal per episode.
 
 from __future__ import annotations
 
-import os
 import statistics
-from collections.abc import Iterator
-from contextlib import contextmanager
 from typing import Any
 
+from forgerl.cores import one_core
 from forgerl.process import Geometry
 
 BENCH_SCALE = 1.115
@@ -29,22 +27,6 @@ PAPER_EPISODE_S = {"cylinder": 180.0, "bone": 600.0}
 
 GOAL_EPISODE_S = {"cylinder": 10.0, "bone": 60.0}
 """The project's goal per episode (s)."""
-
-
-@contextmanager
-def one_core() -> Iterator[int | None]:
-    """Pin this process to one of its allowed CPUs for the block; yields that CPU (None where the OS has no
-    affinity call, e.g. macOS). The former affinity is restored afterwards."""
-    if not hasattr(os, "sched_setaffinity"):
-        yield None
-        return
-    allowed = os.sched_getaffinity(0)
-    cpu = min(allowed)
-    os.sched_setaffinity(0, {cpu})
-    try:
-        yield cpu
-    finally:
-        os.sched_setaffinity(0, allowed)
 
 
 def bench_fe(geometry: Geometry, mesh: str | None = None, repeats: int = 3, seed: int = 0) -> dict[str, Any]:

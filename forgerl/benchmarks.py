@@ -11,7 +11,12 @@ from forgerl.process import GEOMETRIES, geometry_by_name
 from forgerl.registry import Registry
 
 BENCHMARKS = Registry(
-    "benchmark", {"fe": "forgerl.fe.bench:bench_fe", "dataset": "forgerl.dataset.bench:bench_dataset"}
+    "benchmark",
+    {
+        "fe": "forgerl.fe.bench:bench_fe",
+        "dataset": "forgerl.dataset.bench:bench_dataset",
+        "surrogate": "forgerl.surrogate.bench:bench_surrogate",
+    },
 )
 """The benchmark of each target, imported when it runs (the core names the FE without importing it)."""
 
@@ -20,7 +25,8 @@ TARGETS = BENCHMARKS.names()
 
 def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("target", choices=TARGETS, help="fe: full FE episodes of the fixed profile on one core; "
-                   "dataset: rollouts per hour with 1 and --workers workers")
+                   "dataset: rollouts per hour with 1 and --workers workers; surrogate: intervals per second of "
+                   "the batched, vectorised and single-env surrogate beside the FE's, on one core")
     p.add_argument("--geometry", default="cylinder", help=f"one of: {', '.join(GEOMETRIES)} (default cylinder)")
     p.add_argument("--repeats", type=int_option(1, MAX_REPEATS), default=3,
                    help=f"fe: timed episodes, 1 … {MAX_REPEATS}; the median is reported (3)")
@@ -28,6 +34,8 @@ def _configure(p: argparse.ArgumentParser) -> None:
                    help=f"dataset: rollouts per run, 1 … {MAX_EPISODES} (12)")
     p.add_argument("--workers", type=positive_int, default=2, help="dataset: workers of the parallel run (2)")
     p.add_argument("--mesh", metavar="NRxNZ", help="FE mesh (default: 20x32 cylinder, 96x16 bone)")
+    p.add_argument("--model", help="surrogate: a model file or train-surrogate run (default: the shipped one)")
+    p.add_argument("--envs", type=positive_int, default=1024, help="surrogate: episodes in the batch (1024)")
 
 
 def _run(args: argparse.Namespace) -> Figures:
@@ -35,6 +43,8 @@ def _run(args: argparse.Namespace) -> Figures:
     check_mesh_flag(geometry.name, args.mesh)
     if args.target == "fe":
         return BENCHMARKS.factory("fe")(geometry, args.mesh, args.repeats, args.seed)
+    if args.target == "surrogate":
+        return BENCHMARKS.factory("surrogate")(geometry, args.model, args.envs, repeats=args.repeats, seed=args.seed)
     from forgerl.dataset.engine import check_workers
 
     check_workers(args.workers)
@@ -44,6 +54,10 @@ def _run(args: argparse.Namespace) -> Figures:
 
 
 def _summary(figures: Figures) -> str:
+    if "batched_intervals_per_s" in figures:
+        return (f"{figures['geometry']} surrogate: {figures['batched_intervals_per_s']:.3g} intervals/s batched "
+                f"({figures['envs']} envs), {figures['single_env_steps_per_s']:.3g} single-env steps/s; FE "
+                f"{figures['fe_intervals_per_s']:.3g} intervals/s")
     if "speed_up" in figures:
         single, parallel = figures["rollouts_per_hour"]
         return (f"{figures['geometry']}: {single:.0f} rollouts/h with 1 worker, {parallel:.0f} with "

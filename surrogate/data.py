@@ -42,6 +42,7 @@ class Intervals:
     :param first: True on the first interval of each rollout.
     :param d0: die displacement at the interval's start (mm).
     :param v: die velocity (mm/s).
+    :param v_prev: die velocity of the interval before (mm/s; the geometry's initial one on the first).
     :param dt: interval length (s).
     :param groups: (G, N) measured group stresses (MPa).
     :param force: die force (N).
@@ -56,6 +57,7 @@ class Intervals:
     first: np.ndarray
     d0: np.ndarray
     v: np.ndarray
+    v_prev: np.ndarray
     dt: np.ndarray
     groups: np.ndarray
     force: np.ndarray
@@ -113,14 +115,18 @@ def intervals(dataset: Dataset, geometry: Geometry, rollout_ids: list[int]) -> I
     columns = group_columns(geometry)
     kept = [i for i in rollout_ids if np.any(ids == i)]
     bounds = np.searchsorted(ids, [(i, i + 1) for i in kept])
-    pieces: dict[str, list[np.ndarray]] = {k: [] for k in ("row", "first", "d0", "v", "dt", "F", "eps", "groups")}
+    pieces: dict[str, list[np.ndarray]] = {
+        k: [] for k in ("row", "first", "d0", "v", "v_prev", "dt", "F", "eps", "groups")
+    }
     tables = []
     for row, (rollout, (lo, hi)) in enumerate(zip(kept, bounds, strict=True)):
         d = dataset.intervals["d"][lo:hi]
         pieces["row"].append(np.full(hi - lo, row))
         pieces["first"].append(np.arange(hi - lo) == 0)
         pieces["d0"].append(np.concatenate(([0.0], d[:-1])))
-        pieces["v"].append(dataset.intervals["v"][lo:hi])
+        v = dataset.intervals["v"][lo:hi]
+        pieces["v"].append(v)
+        pieces["v_prev"].append(np.concatenate(([geometry.initial_velocity_mm_s], v[:-1])))
         pieces["dt"].append(dataset.intervals["dt"][lo:hi])
         pieces["F"].append(dataset.intervals["F"][lo:hi])
         pieces["eps"].append(dataset.intervals["plastic_strain"][lo:hi])
@@ -133,6 +139,7 @@ def intervals(dataset: Dataset, geometry: Geometry, rollout_ids: list[int]) -> I
         first=np.concatenate(pieces["first"]),
         d0=np.concatenate(pieces["d0"]),
         v=np.concatenate(pieces["v"]),
+        v_prev=np.concatenate(pieces["v_prev"]),
         dt=np.concatenate(pieces["dt"]),
         groups=np.concatenate(pieces["groups"], axis=1),
         force=np.concatenate(pieces["F"]),
@@ -154,6 +161,7 @@ def concatenate(parts: list[Intervals]) -> Intervals:
         first=np.concatenate([p.first for p in parts]),
         d0=np.concatenate([p.d0 for p in parts]),
         v=np.concatenate([p.v for p in parts]),
+        v_prev=np.concatenate([p.v_prev for p in parts]),
         dt=np.concatenate([p.dt for p in parts]),
         groups=np.concatenate([p.groups for p in parts], axis=1),
         force=np.concatenate([p.force for p in parts]),

@@ -60,7 +60,7 @@ def one_step(surrogate: Surrogate, iv: Intervals) -> dict[str, np.ndarray]:
     t = to_torch(iv)
     w = {k: torch.as_tensor(v) for k, v in surrogate.weights.items()}
     with torch.inference_mode():
-        kin = M.interval_kinematics(s, TorchOps, t.d0, t.v, t.dt)
+        kin = M.interval_kinematics(s, TorchOps, t.d0, t.v, t.dt, t.v_prev)
         if s.family == "grey":
             end, _, _ = grey_open_loop(s, w, t)
             heads = M.grey_heads(s, TorchOps, w, kin)

@@ -85,7 +85,7 @@ class Structure:
 
     @property
     def feature_size(self) -> int:
-        return BASIS_CENTRES.size + 3 + (3 if self.family == "black" else 0)
+        return BASIS_CENTRES.size + 4 + (3 if self.family == "black" else 0)
 
     @property
     def output_size(self) -> int:
@@ -100,15 +100,20 @@ def _mlp(ops: Any, w: Weights, prefix: str, x: Any) -> Any:
     return ops.mm(w[f"{prefix}w2"], h) + w[f"{prefix}b2"]
 
 
-def interval_kinematics(s: Structure, ops: Any, d0: Any, v: Any, dt: Any) -> dict[str, Any]:
-    """Global quantities of one interval (all (1, B)): Δε, the mid-point height, strain and rate, features."""
+def interval_kinematics(s: Structure, ops: Any, d0: Any, v: Any, dt: Any, v_prev: Any) -> dict[str, Any]:
+    """Global quantities of one interval (all (1, B)): Δε, the mid-point height, strain and rate, features.
+
+    ``v_prev`` is the die velocity of the interval before (v₀ at reset): the jump ln(v/v_prev) lets the
+    model follow the stress redistribution after a velocity change.
+    """
     d1 = d0 + v * dt
     h0, h1 = s.half_height_mm - d0, s.half_height_mm - d1
     h_mid = s.half_height_mm - 0.5 * (d0 + d1)
     position = (0.5 * (d0 + d1)) / s.stroke_mm
     basis = ops.tanh((position - ops.const(BASIS_CENTRES[:, None], position)) / BASIS_WIDTH)
     log_speed = ops.log(v / s.initial_velocity_mm_s)
-    features = ops.vcat([basis, 2.0 * position - 1.0, 0.5 * log_speed, 0.1 * log_speed * log_speed])
+    jump = ops.log(v / v_prev)
+    features = ops.vcat([basis, 2.0 * position - 1.0, 0.5 * log_speed, 0.1 * log_speed * log_speed, jump])
     return {
         "strain_increment": ops.log(h0 / h1),
         "h_mid": h_mid,

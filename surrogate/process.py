@@ -104,7 +104,7 @@ class SurrogateProcess:
         v = np.array([[float(die_velocity_mm_s)]])
         d0 = np.array([[st.displacement_mm]])
         dt, at_stroke = interval_length(self.geometry, d0, v)
-        kin = M.interval_kinematics(s, NumpyOps, d0, v, dt)
+        kin = M.interval_kinematics(s, NumpyOps, d0, v, dt, np.array([[st.velocity_mm_s]]))
         ood = bool(self._bounds.outside(M.monitored_features(s, NumpyOps, st.model_state, kin))[0])
         weights = self.surrogate.weights
         st.model_state, groups, force = M.step(s, NumpyOps, weights, st.model_state, kin, dt, self._lookup)
@@ -222,7 +222,7 @@ class BatchedSurrogate:
         with torch.inference_mode():
             d0_t = torch.as_tensor(self.displacement_mm)[None]
             v_t, dt_t = torch.as_tensor(v)[None], torch.as_tensor(dt)[None]
-            kin = M.interval_kinematics(s, TorchOps, d0_t, v_t, dt_t)
+            kin = M.interval_kinematics(s, TorchOps, d0_t, v_t, dt_t, torch.as_tensor(self.velocity_mm_s)[None])
             features = M.monitored_features(s, TorchOps, self.state, kin).numpy()
             lookup = torch_lookup(self.tables, self._rows)
             new_state, groups, force = M.step(s, TorchOps, self._weights, self.state, kin, dt_t, lookup)

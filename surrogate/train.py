@@ -95,6 +95,7 @@ class TorchIntervals:
 
     d0: torch.Tensor
     v: torch.Tensor
+    v_prev: torch.Tensor
     dt: torch.Tensor
     groups: torch.Tensor
     force: torch.Tensor
@@ -125,6 +126,7 @@ def to_torch(iv: Intervals) -> TorchIntervals:
     return TorchIntervals(
         d0=row(iv.d0),
         v=row(iv.v),
+        v_prev=row(iv.v_prev),
         dt=row(iv.dt),
         groups=torch.as_tensor(iv.groups),
         force=row(iv.force),
@@ -141,7 +143,7 @@ def to_torch(iv: Intervals) -> TorchIntervals:
 
 def grey_open_loop(s: M.Structure, w: dict[str, torch.Tensor], t: TorchIntervals) -> tuple[torch.Tensor, ...]:
     """Open-loop (end strains (S, N), group stresses (G, N), force (1, N)) of whole episodes at once."""
-    kin = M.interval_kinematics(s, TorchOps, t.d0, t.v, t.dt)
+    kin = M.interval_kinematics(s, TorchOps, t.d0, t.v, t.dt, t.v_prev)
     heads = M.grey_heads(s, TorchOps, w, kin)
     increment = heads["ratios"] * kin["strain_increment"]
     before = torch.cumsum(increment, dim=1) - increment
@@ -182,7 +184,7 @@ def black_loss(
 ) -> torch.Tensor:
     """Mean Gaussian NLL over members of the normalised one-step deltas; ``weights`` (M, N) bootstrap counts."""
     state = black_state(t, noise, s)
-    kin = M.interval_kinematics(s, TorchOps, t.d0, t.v, t.dt)
+    kin = M.interval_kinematics(s, TorchOps, t.d0, t.v, t.dt, t.v_prev)
     members = M.black_members(s, TorchOps, w, state, kin, t.lookup)
     target = torch.cat(
         [
@@ -250,7 +252,7 @@ def monitored_range(structure: M.Structure, weights: M.Weights, train: Intervals
     t = to_torch(train)
     w = {k: torch.as_tensor(v) for k, v in weights.items()}
     with torch.inference_mode():
-        kin = M.interval_kinematics(structure, TorchOps, t.d0, t.v, t.dt)
+        kin = M.interval_kinematics(structure, TorchOps, t.d0, t.v, t.dt, t.v_prev)
         if structure.family == "grey":
             end, _, _ = grey_open_loop(structure, w, t)
             heads = M.grey_heads(structure, TorchOps, w, kin)

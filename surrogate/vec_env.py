@@ -94,6 +94,7 @@ class SurrogateVecEnv(VecEnv):
         self.render_mode = None
         super().__init__(n_envs, observation_space, action_space)
         self.force_n = np.zeros(n_envs)
+        self.velocity_mm_s = np.full(n_envs, self.geometry.initial_velocity_mm_s)
         self.steps = np.zeros(n_envs, dtype=np.int64)
         self.global_scale = np.zeros(n_envs)
         self.surface_seed = np.zeros(n_envs, dtype=np.int64)
@@ -108,6 +109,7 @@ class SurrogateVecEnv(VecEnv):
             tables.append(scale * self.pool.table(seed))
         self.batch.reset(index, np.stack(tables))
         self.force_n[index] = 0.0
+        self.velocity_mm_s[index] = self.geometry.initial_velocity_mm_s
         self.steps[index] = 0
 
     def _observations(self) -> np.ndarray:
@@ -115,7 +117,7 @@ class SurrogateVecEnv(VecEnv):
         return np.stack(
             [
                 self.force_n / g.force_scale_n,
-                self.batch.velocity_mm_s / g.velocity_scale_mm_s,
+                self.velocity_mm_s / g.velocity_scale_mm_s,
                 self.batch.displacement_mm / g.stroke_mm,
             ],
             axis=1,
@@ -130,10 +132,11 @@ class SurrogateVecEnv(VecEnv):
 
     def step_wait(self) -> VecEnvStepReturn:
         g = self.geometry
-        velocity = self.batch.velocity_mm_s + self._actions * g.max_velocity_change_mm_s
+        velocity = self.velocity_mm_s + self._actions * g.max_velocity_change_mm_s
         moving = velocity > 0.0
+        # An idle (v = 0) or reversing env is not stepped; it reports the commanded velocity.
         result = self.batch.step(np.where(moving, velocity, g.initial_velocity_mm_s), active=moving)
-        self.batch.velocity_mm_s = velocity  # the idle (v = 0) and reversing envs report the commanded v
+        self.velocity_mm_s = velocity
         self.force_n = np.where(moving, result.force_n, self.force_n)
         self.steps += 1
         rewards = np.where(moving, reward(result.sigma_mpa, velocity), 0.0)

@@ -34,7 +34,7 @@ def random_surrogate(geometry, family, seed=0):
 
 
 def _kin(s, d0, v, dt=1.0):
-    return M.interval_kinematics(s, NumpyOps, np.array([[d0]]), np.array([[v]]), np.array([[dt]]))
+    return M.interval_kinematics(s, NumpyOps, np.array([[d0]]), np.array([[v]]), np.array([[dt]]), np.array([[v]]))
 
 
 @pytest.mark.parametrize("geometry", [CYLINDER, BONE], ids=["cylinder", "bone"])
@@ -56,10 +56,11 @@ def test_casadi_export_equals_torch(geometry, family):
         def t(x):
             return torch.tensor([[x]], dtype=torch.float64)
 
-        kin = M.interval_kinematics(s, TorchOps, t(d0), t(v), t(dt))
+        v_prev = v * rng.uniform(0.7, 1.3)
+        kin = M.interval_kinematics(s, TorchOps, t(d0), t(v), t(dt), t(v_prev))
         expected = M.step(s, TorchOps, weights, torch.as_tensor(state)[:, None], kin, t(dt),
                           lambda e, r, scale=scale: scale * lookup(e, r))
-        got = function(state, d0, v, dt, scale)
+        got = function(state, d0, v, dt, v_prev, scale)
         for a, b in ((got[0], expected[0]), (got[1], expected[1]), (got[3], expected[2])):
             a, b = np.asarray(a.full()).ravel(), b.numpy().ravel()
             worst = max(worst, float(np.max(np.abs(a - b) / np.maximum(np.abs(b), 1.0))))
@@ -72,11 +73,11 @@ def test_casadi_export_has_a_jacobian():
     surrogate = random_surrogate(CYLINDER, "grey")
     function = interval_function(surrogate, yield_table(draw_surface(CYLINDER, 5, 1.0)))
     v = casadi.SX.sym("v")
-    sigma = function(np.full(surrogate.structure.state_size, 0.3), 1.0, v, 1.0, 1.0)[2]
+    sigma = function(np.full(surrogate.structure.state_size, 0.3), 1.0, v, 1.0, 0.01, 1.0)[2]
     derivative = casadi.Function("dsigma", [v], [casadi.jacobian(sigma, v)])
     step = 1e-7
-    numeric = (float(function(np.full(5, 0.3), 1.0, 0.01 + step, 1.0, 1.0)[2])
-               - float(function(np.full(5, 0.3), 1.0, 0.01 - step, 1.0, 1.0)[2])) / (2 * step)
+    numeric = (float(function(np.full(5, 0.3), 1.0, 0.01 + step, 1.0, 0.01, 1.0)[2])
+               - float(function(np.full(5, 0.3), 1.0, 0.01 - step, 1.0, 0.01, 1.0)[2])) / (2 * step)
     assert float(derivative(0.01)) == pytest.approx(numeric, rel=1e-4)
 
 
