@@ -3,16 +3,16 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 from typing import Any
 
 from forgerl.cli import Command, positive_int
+from forgerl.paths import path_option
 from forgerl.surrogate.model import FAMILIES
 
 
 def _configure_train(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", type=Path, required=True, metavar="DIR", help="dataset folder (generate-dataset)")
-    p.add_argument("--out", type=Path, required=True, metavar="MODEL_DIR", help="run folder to create")
+    p.add_argument("--data", type=path_option, required=True, metavar="DIR", help="dataset folder (generate-dataset)")
+    p.add_argument("--out", type=path_option, required=True, metavar="MODEL_DIR", help="run folder to create")
     p.add_argument("--family", default="grey", choices=FAMILIES, help="grey-box (default) or black-box ensemble")
     p.add_argument("--iterations", type=positive_int, default=None, help="Adam steps (default 1500 grey, 600 black)")
     p.add_argument("--force", action="store_true", help="replace a run already in --out")
@@ -31,9 +31,9 @@ def _run_train(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _configure_eval(p: argparse.ArgumentParser) -> None:
-    p.add_argument("model", type=Path, help="a train-surrogate run folder or model file")
-    p.add_argument("--data", type=Path, required=True, metavar="DIR", help="dataset folder")
-    p.add_argument("--plot", type=Path, metavar="OUT", help="write the figures into this folder")
+    p.add_argument("model", type=path_option, help="a train-surrogate run folder or model file")
+    p.add_argument("--data", type=path_option, required=True, metavar="DIR", help="dataset folder")
+    p.add_argument("--plot", type=path_option, metavar="OUT", help="write the figures into this folder")
     p.add_argument("--no-closed-loop", action="store_true", help="skip the closed-loop runs on the FE")
     p.add_argument("--workers", type=positive_int, default=1, help="parallel FE episodes (default 1)")
 

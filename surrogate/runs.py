@@ -20,6 +20,8 @@ from tqdm import tqdm
 
 from forgerl.errors import InputError
 from forgerl.files import write_atomically
+from forgerl.locks import folder_lock
+from forgerl.paths import check_output_folder, save
 from forgerl.surrogate import data as D
 from forgerl.surrogate import evaluate as E
 from forgerl.surrogate.artifact import MODEL_FILE, Surrogate, load
@@ -29,16 +31,12 @@ RUN_FILES = ("settings.json", "losses.csv", MODEL_FILE, "metrics.json")
 
 
 def _check_out(out: Path, force: bool) -> None:
-    """Refuse, before any work, an output that is a file or a folder holding something else."""
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {out} is a file; a folder is expected")
+    """Refuse, before any work, an output that is not a writable folder or a folder holding something else."""
+    check_output_folder(out, "--out")
     if out.is_dir() and any(out.iterdir()) and not force:
         if not (out / MODEL_FILE).exists():
             raise InputError(f"--out {out} is a non-empty folder that holds no surrogate run; choose another")
         raise InputError(f"--out {out} holds a surrogate run already; pass --force to replace it")
-    parent = out.parent if not out.exists() else out
-    if not parent.exists():
-        raise InputError(f"--out {out}: its parent folder {parent} does not exist")
 
 
 def _intervals_with_progress(dataset: Any, geometry: Any, ids: list[int], label: str, progress: bool) -> D.Intervals:
@@ -71,7 +69,7 @@ def train_run(
     }
     surrogate = Surrogate(geometry.name, structure, weights, low, high, dataset_hash, meta)
     metrics = E.error_table(held, E.open_loop(surrogate, held))
-    figures = {
+    figures: dict[str, Any] = {
         "geometry": geometry.name,
         "family": settings.family,
         "out": str(out),
@@ -85,12 +83,17 @@ def train_run(
         "model_bytes": len(surrogate.to_bytes()),
         "held_out": {k: metrics[k] for k in ("all", "in_range", "out_of_range")},
     }
-    out.mkdir(parents=True, exist_ok=True)
-    _write_json(out / "settings.json", {**meta, "dataset_folder": str(data), "dataset_hash": dataset_hash,
-                                        "train_ids": train_ids})
-    _write_losses(out / "losses.csv", losses)
-    surrogate.save(out / MODEL_FILE)
-    _write_json(out / "metrics.json", {**figures, "per_family": metrics["per_family"]})
+    settings_record = {**meta, "dataset_folder": str(data), "dataset_hash": dataset_hash, "train_ids": train_ids}
+
+    def write_run() -> str:
+        with folder_lock(out, "--out"):
+            _write_json(out / "settings.json", settings_record)
+            _write_losses(out / "losses.csv", losses)
+            surrogate.save(out / MODEL_FILE)
+            _write_json(out / "metrics.json", {**figures, "per_family": metrics["per_family"]})
+        return str(out / MODEL_FILE)
+
+    save(figures, "model", "--out", write_run)
     return figures
 
 
@@ -123,8 +126,7 @@ def evaluate_run(
     """
     dataset, geometry = D.load(data)
     surrogate = load(model, geometry.name)
-    if plot is not None and plot.exists() and not plot.is_dir():
-        raise InputError(f"--plot {plot} is a file; a folder is expected")
+    check_output_folder(plot, "--plot")
     same = D.dataset_hash(data) == surrogate.dataset_hash
     ids = surrogate.meta["dataset"]["held_out_ids"] if same else [r["rollout_id"] for r in dataset.rollouts]
     held = _intervals_with_progress(dataset, geometry, ids, "surfaces", progress)
@@ -146,5 +148,5 @@ def evaluate_run(
         loop = E.closed_loop(surrogate, workers=workers)
         figures["closed_loop"] = loop["controllers"]
     if plot is not None:
-        figures["plots"] = E.plot(held, prediction, errors, loop, plot)
+        save(figures, "plots", "--plot", lambda: E.plot(held, prediction, errors, loop, plot))
     return figures

@@ -222,7 +222,7 @@ def test_train_command_bad_input(tiny_dataset, tmp_path):
                        "holds no dataset")
     (tmp_path / "file").write_text("x")
     assert_usage_error(run_cli("train-surrogate", "--data", str(tiny_dataset), "--out", str(tmp_path / "file")),
-                       "is a file")
+                       "not a folder")
     assert (tmp_path / "file").read_text() == "x"
     assert_usage_error(run_cli("eval-surrogate", str(tmp_path / "nothing"), "--data", str(tiny_dataset)),
                        "no surrogate at")
