@@ -27,11 +27,17 @@ MODEL_FILE = "model.npz"
 SHIPPED = {"cylinder": "cylinder.npz", "bone": "bone.npz"}
 """The default surrogates shipped in ``surrogate/models/``, by geometry."""
 
-REGENERATE = (
-    "forgerl generate-dataset --geometry {g} --episodes {n} --workers 2 --out runs/ds_{g} && "
-    "forgerl train-surrogate --data runs/ds_{g} --out runs/surrogate_{g}"
-)
-"""The command that regenerates a shipped surrogate (dataset settings in its ``meta``)."""
+
+
+def regenerate_command(dataset_config: dict[str, Any], settings: dict[str, Any]) -> str:
+    """The commands that rebuild a model from scratch: its dataset, then the fit, with their seeds."""
+    g = dataset_config["geometry"]
+    return (
+        f"forgerl generate-dataset --geometry {g} --episodes {dataset_config['episodes']} "
+        f"--seed {dataset_config['seed']} --workers 2 --out runs/ds_{g} && "
+        f"forgerl train-surrogate --data runs/ds_{g} --family {settings['family']} --seed {settings['seed']} "
+        f"--iterations {settings['iterations']} --out runs/surrogate_{g}"
+    )
 
 
 @dataclass(frozen=True)

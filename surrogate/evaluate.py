@@ -27,7 +27,7 @@ from forgerl.surrogate.artifact import Surrogate
 from forgerl.surrogate.data import Intervals
 from forgerl.surrogate.ops import TorchOps
 from forgerl.surrogate.process import BatchedSurrogate, SurrogateProcess
-from forgerl.surrogate.train import black_state, grey_open_loop, to_torch
+from forgerl.surrogate.train import start_states, to_torch
 
 TRAINING_RANGE = (0.95, 1.28)
 CLOSED_LOOP_CONTROLLERS = ("fixed", "constant-rate", "privileged-pid")
@@ -60,20 +60,14 @@ def one_step(surrogate: Surrogate, iv: Intervals) -> dict[str, np.ndarray]:
     t = to_torch(iv)
     w = {k: torch.as_tensor(v) for k, v in surrogate.weights.items()}
     with torch.inference_mode():
-        kin = M.interval_kinematics(s, TorchOps, t.d0, t.v, t.dt, t.v_prev)
+        kin, start = start_states(s, w, t)
         if s.family == "grey":
-            end, _, _ = grey_open_loop(s, w, t)
-            heads = M.grey_heads(s, TorchOps, w, kin)
-            start = end - heads["ratios"] * kin["strain_increment"]
             previous = torch.roll(t.strain, 1, dims=1)
             previous[0, torch.as_tensor(iv.first)] = 0.0
             known = torch.roll(t.strain_known, 1, dims=1).bool() | torch.as_tensor(iv.first)[None]
             governing = t.governing[None]
             start = start.scatter(0, governing, torch.where(known, previous, start.gather(0, governing)))
-            _, groups, force = M.grey_outputs(s, TorchOps, start, heads, kin, t.dt, t.lookup)
-        else:
-            state = black_state(t, None, s)
-            _, groups, force = M.step(s, TorchOps, w, state, kin, t.dt, t.lookup)
+        _, groups, force = M.step(s, TorchOps, w, start, kin, t.dt, t.lookup)
     return {"sigma": groups.max(dim=0).values.numpy(), "force": force.numpy()[0]}
 
 

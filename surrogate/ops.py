@@ -37,10 +37,6 @@ class TorchOps:
         return torch.clamp(a, min=b)
 
     @staticmethod
-    def clip(x: Array, lo: float, hi: float) -> Array:
-        return torch.clamp(x, lo, hi)
-
-    @staticmethod
     def vcat(parts: list[Array]) -> Array:
         return torch.cat(parts, dim=0)
 
@@ -72,10 +68,6 @@ class NumpyOps:
     @staticmethod
     def maximum(a: Array, b: float) -> Array:
         return np.maximum(a, b)
-
-    @staticmethod
-    def clip(x: Array, lo: float, hi: float) -> Array:
-        return np.minimum(np.maximum(x, lo), hi)  # np.clip is ~10× slower on one env's tiny arrays
 
     @staticmethod
     def vcat(parts: list[Array]) -> Array:
@@ -119,9 +111,6 @@ class CasadiOps:
 
     def maximum(self, a: Array, b: float) -> Array:
         return self.ca.fmax(a, b)
-
-    def clip(self, x: Array, lo: float, hi: float) -> Array:
-        return self.ca.fmin(self.ca.fmax(x, lo), hi)
 
     def vcat(self, parts: list[Array]) -> Array:
         return self.ca.vertcat(*parts)

@@ -24,7 +24,7 @@ from forgerl.locks import folder_lock
 from forgerl.paths import check_output_folder, save
 from forgerl.surrogate import data as D
 from forgerl.surrogate import evaluate as E
-from forgerl.surrogate.artifact import MODEL_FILE, Surrogate, load
+from forgerl.surrogate.artifact import MODEL_FILE, Surrogate, load, regenerate_command
 from forgerl.surrogate.train import TrainSettings, fit, monitored_range, structure_for
 
 RUN_FILES = ("settings.json", "losses.csv", MODEL_FILE, "metrics.json")
@@ -64,8 +64,7 @@ def train_run(
     meta = {
         "settings": settings.to_json(),
         "dataset": {"config": dataset.config, "train_rollouts": len(train_ids), "held_out_ids": held_ids},
-        "regenerate": f"forgerl train-surrogate --data DATA --family {settings.family} --seed {settings.seed} "
-        f"--iterations {settings.iterations} --out MODEL_DIR",
+        "regenerate": regenerate_command(dataset.config, settings.to_json()),
     }
     surrogate = Surrogate(geometry.name, structure, weights, low, high, dataset_hash, meta)
     metrics = E.error_table(held, E.open_loop(surrogate, held))

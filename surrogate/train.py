@@ -246,18 +246,21 @@ def fit(
     return {k: v.detach().numpy().copy() for k, v in weights.items()}, losses, time.perf_counter() - start
 
 
+def start_states(s: M.Structure, w: dict[str, torch.Tensor], t: TorchIntervals) -> tuple[dict[str, Any], Any]:
+    """(interval kinematics, state at each interval's start): the grey-box's own open-loop strains, the FE's
+    previous σ and F for the black-box."""
+    kin = M.interval_kinematics(s, TorchOps, t.d0, t.v, t.dt, t.v_prev)
+    if s.family == "grey":
+        end, _, _ = grey_open_loop(s, w, t)
+        return kin, end - M.grey_heads(s, TorchOps, w, kin)["ratios"] * kin["strain_increment"]
+    return kin, black_state(t, None, s)
+
+
 def monitored_range(structure: M.Structure, weights: M.Weights, train: Intervals) -> tuple[np.ndarray, np.ndarray]:
-    """(low, high) of the monitored features over the training intervals (the model's own open-loop state for
-    the grey-box, the FE's previous σ and F for the black-box)."""
+    """(low, high) of the monitored features over the training intervals (``start_states``)."""
     t = to_torch(train)
     w = {k: torch.as_tensor(v) for k, v in weights.items()}
     with torch.inference_mode():
-        kin = M.interval_kinematics(structure, TorchOps, t.d0, t.v, t.dt, t.v_prev)
-        if structure.family == "grey":
-            end, _, _ = grey_open_loop(structure, w, t)
-            heads = M.grey_heads(structure, TorchOps, w, kin)
-            state = end - heads["ratios"] * kin["strain_increment"]
-        else:
-            state = black_state(t, None, structure)
+        kin, state = start_states(structure, w, t)
         features = M.monitored_features(structure, TorchOps, state, kin).numpy()
     return features.min(axis=1), features.max(axis=1)
