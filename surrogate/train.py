@@ -95,6 +95,7 @@ class TorchIntervals:
 
     d0: torch.Tensor
     v: torch.Tensor
+    v_prev: torch.Tensor
     dt: torch.Tensor
     groups: torch.Tensor
     force: torch.Tensor
@@ -125,6 +126,7 @@ def to_torch(iv: Intervals) -> TorchIntervals:
     return TorchIntervals(
         d0=row(iv.d0),
         v=row(iv.v),
+        v_prev=row(iv.v_prev),
         dt=row(iv.dt),
         groups=torch.as_tensor(iv.groups),
         force=row(iv.force),
@@ -141,7 +143,7 @@ def to_torch(iv: Intervals) -> TorchIntervals:
 
 def grey_open_loop(s: M.Structure, w: dict[str, torch.Tensor], t: TorchIntervals) -> tuple[torch.Tensor, ...]:
     """Open-loop (end strains (S, N), group stresses (G, N), force (1, N)) of whole episodes at once."""
-    kin = M.interval_kinematics(s, TorchOps, t.d0, t.v, t.dt)
+    kin = M.interval_kinematics(s, TorchOps, t.d0, t.v, t.dt, t.v_prev)
     heads = M.grey_heads(s, TorchOps, w, kin)
     increment = heads["ratios"] * kin["strain_increment"]
     before = torch.cumsum(increment, dim=1) - increment
@@ -182,7 +184,7 @@ def black_loss(
 ) -> torch.Tensor:
     """Mean Gaussian NLL over members of the normalised one-step deltas; ``weights`` (M, N) bootstrap counts."""
     state = black_state(t, noise, s)
-    kin = M.interval_kinematics(s, TorchOps, t.d0, t.v, t.dt)
+    kin = M.interval_kinematics(s, TorchOps, t.d0, t.v, t.dt, t.v_prev)
     members = M.black_members(s, TorchOps, w, state, kin, t.lookup)
     target = torch.cat(
         [
@@ -244,18 +246,21 @@ def fit(
     return {k: v.detach().numpy().copy() for k, v in weights.items()}, losses, time.perf_counter() - start
 
 
+def start_states(s: M.Structure, w: dict[str, torch.Tensor], t: TorchIntervals) -> tuple[dict[str, Any], Any]:
+    """(interval kinematics, state at each interval's start): the grey-box's own open-loop strains, the FE's
+    previous σ and F for the black-box."""
+    kin = M.interval_kinematics(s, TorchOps, t.d0, t.v, t.dt, t.v_prev)
+    if s.family == "grey":
+        end, _, _ = grey_open_loop(s, w, t)
+        return kin, end - M.grey_heads(s, TorchOps, w, kin)["ratios"] * kin["strain_increment"]
+    return kin, black_state(t, None, s)
+
+
 def monitored_range(structure: M.Structure, weights: M.Weights, train: Intervals) -> tuple[np.ndarray, np.ndarray]:
-    """(low, high) of the monitored features over the training intervals (the model's own open-loop state for
-    the grey-box, the FE's previous σ and F for the black-box)."""
+    """(low, high) of the monitored features over the training intervals (``start_states``)."""
     t = to_torch(train)
     w = {k: torch.as_tensor(v) for k, v in weights.items()}
     with torch.inference_mode():
-        kin = M.interval_kinematics(structure, TorchOps, t.d0, t.v, t.dt)
-        if structure.family == "grey":
-            end, _, _ = grey_open_loop(structure, w, t)
-            heads = M.grey_heads(structure, TorchOps, w, kin)
-            state = end - heads["ratios"] * kin["strain_increment"]
-        else:
-            state = black_state(t, None, structure)
+        kin, state = start_states(structure, w, t)
         features = M.monitored_features(structure, TorchOps, state, kin).numpy()
     return features.min(axis=1), features.max(axis=1)
