@@ -164,7 +164,9 @@ class MPC:
             dt = m.time_s - previous.time_s
             if dt <= 0.0 or m.die_velocity_mm_s <= 0.0:
                 continue  # an idle interval (v = 0): the workpiece did not move
-            sigma, force = self._tracker.advance(previous.displacement_mm, m.die_velocity_mm_s, dt, 1.0)
+            sigma, force = self._tracker.advance(
+                previous.displacement_mm, m.die_velocity_mm_s, dt, previous.die_velocity_mm_s, 1.0
+            )
             if self._geometry.global_strain(m.displacement_mm) >= ESTIMATION_START_STRAIN:
                 self._observe(m, sigma, force)
         self._seen = len(history)

@@ -80,9 +80,13 @@ class ModelTracker:
         self._interval = interval
         self.state = np.zeros(state_size)
 
-    def advance(self, displacement_mm: float, velocity_mm_s: float, dt_s: float, scale: float) -> tuple[float, float]:
-        """Move the state over one measured interval (start displacement, velocity, length); returns the model's
-        (σ in MPa, F in N) of that interval on its table times ``scale``."""
-        next_state, _, sigma, force = self._interval(self.state, displacement_mm, velocity_mm_s, dt_s, scale)
+    def advance(
+        self, displacement_mm: float, velocity_mm_s: float, dt_s: float, previous_velocity_mm_s: float, scale: float
+    ) -> tuple[float, float]:
+        """Move the state over one measured interval (start displacement, velocity, length, the velocity of the
+        interval before); returns the model's (σ in MPa, F in N) of that interval on its table times ``scale``."""
+        next_state, _, sigma, force = self._interval(
+            self.state, displacement_mm, velocity_mm_s, dt_s, previous_velocity_mm_s, scale
+        )
         self.state = np.asarray(next_state.full()).ravel()
         return float(sigma), float(force)

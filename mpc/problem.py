@@ -168,8 +168,8 @@ class MPCProblem:
         velocities, sigmas = [], []
         x, d, v = state, d0, v0
         for k in range(n):
-            v = v + dv[k]
-            x, sigma = stage(x, d, v, scale, heads[:, k] if heads.shape[1] else None)
+            v_prev, v = v, v + dv[k]
+            x, sigma = stage(x, d, v, v_prev, scale, heads[:, k] if heads.shape[1] else None)
             d = d + v
             velocities.append(v)
             sigmas.append(sigma + offset)
@@ -213,8 +213,8 @@ class MPCProblem:
         self._lbg = np.concatenate([np.full(n, s.min_velocity_mm_s), np.full(n, -np.inf)])
         self._ubg = np.concatenate([np.full(n, np.inf), np.full(n, s.stress_limit_mpa)])
 
-    def _exact_stage(self, x: Any, d: Any, v: Any, scale: Any, heads: Any) -> tuple[Any, Any]:
-        next_state, _, sigma, _ = self.interval(x, d, v, 1.0, scale)
+    def _exact_stage(self, x: Any, d: Any, v: Any, v_prev: Any, scale: Any, heads: Any) -> tuple[Any, Any]:
+        next_state, _, sigma, _ = self.interval(x, d, v, 1.0, v_prev, scale)
         return next_state, sigma
 
     def _heads_along(self, plan: np.ndarray, displacement_mm: float, velocity_mm_s: float) -> np.ndarray:
@@ -227,7 +227,8 @@ class MPCProblem:
         v = velocity_mm_s + np.cumsum(plan)
         d = displacement_mm + np.concatenate([[0.0], np.cumsum(v)[:-1]])
         s = self.surrogate.structure
-        kin = M.interval_kinematics(s, NumpyOps, d[None], v[None], np.ones((1, v.size)))
+        v_prev = np.concatenate([[velocity_mm_s], v[:-1]])
+        kin = M.interval_kinematics(s, NumpyOps, d[None], v[None], np.ones((1, v.size)), v_prev[None])
         heads = M.grey_heads(s, NumpyOps, self.surrogate.weights, kin)
         stacked = np.vstack([heads["ratios"], heads["stress_factors"], heads["force_weights"]])
         return stacked.ravel(order="F")
@@ -290,8 +291,8 @@ def _frozen_stage(surrogate: Any, table: np.ndarray) -> Any:
     table_lookup = casadi_lookup(table)
     n, g = s.state_size, len(s.groups)
 
-    def stage(x: Any, d: Any, v: Any, scale: Any, heads: Any) -> tuple[Any, Any]:
-        kin = M.interval_kinematics(s, ops, d, v, 1.0)
+    def stage(x: Any, d: Any, v: Any, v_prev: Any, scale: Any, heads: Any) -> tuple[Any, Any]:
+        kin = M.interval_kinematics(s, ops, d, v, 1.0, v_prev)
         named = {"ratios": heads[0:n], "stress_factors": heads[n : n + g], "force_weights": heads[n + g :]}
         next_state, groups, _ = M.grey_outputs(s, ops, x, named, kin, 1.0,
                                                lambda e, r: scale * table_lookup(e, r))
