@@ -180,9 +180,11 @@ CONTROLLERS = Registry(
         "fixed": "forgerl.controllers:FixedProfileController",
         "pid": "forgerl.controllers:press_pid",
         "privileged-pid": "forgerl.controllers:privileged_pid",
+        "ddpg": "forgerl.rl.controller:AgentController",
     },
 )
-"""Controllers; ``privileged-pid`` reads σ (a best-case reference, no press can run it)."""
+"""Controllers; ``privileged-pid`` reads σ (a best-case reference, no press can run it); ``ddpg`` is a trained
+agent (argument ``agent``: an SB3 zip or a ``train-policy`` run folder, default the shipped one)."""
 
 
 def register_backend(name: str, factory: str | Factory, *, replace: bool = False) -> None:

@@ -1,4 +1,4 @@
-"""Subcommands of the RL stage: ``evaluate``."""
+"""Subcommands of the RL stage: ``evaluate``, ``train-policy``, ``validate-policy``."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ from forgerl.cli import (
     add_controller_arguments,
     backend_from_args,
     controller_from_args,
+    positive_int,
 )
 from forgerl.errors import InputError
 from forgerl.process import GEOMETRIES
@@ -103,6 +104,148 @@ def _summary(figures: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _configure_train(p: argparse.ArgumentParser) -> None:
+    from forgerl.rl.presets import ALGORITHMS
+
+    p.add_argument("--geometry", required=True, help=f"one of: {', '.join(GEOMETRIES)}")
+    p.add_argument("--algo", default="ddpg", help=f"one of: {', '.join(ALGORITHMS)} (default ddpg)")
+    p.add_argument("--smooth", action="store_true", help="add the |Δv| penalty to the reward (smooth variant)")
+    budget = p.add_argument_group("budget (at least one; the first reached ends the run)")
+    budget.add_argument("--episodes", type=positive_int, help="stop after this many episodes")
+    budget.add_argument("--steps", type=positive_int, help="stop after this many env transitions")
+    p.add_argument("--surrogate", help="surrogate model file or train-surrogate run folder (default: the shipped one)")
+    p.add_argument("--set", action="append", metavar="FIELD=VALUE", dest="preset_args",
+                   help="override a preset field (repeatable), e.g. n_envs=16, tau=0.003")
+    p.add_argument("--out", type=Path, required=True, help="run folder (new or empty)")
+
+
+def _run_train(args: argparse.Namespace) -> dict[str, Any]:
+    from forgerl.registry import parse_arguments
+    from forgerl.rl.presets import preset_for
+    from forgerl.rl.train import train_run
+
+    if args.geometry not in GEOMETRIES:
+        raise InputError(f"--geometry {args.geometry!r} is not allowed; allowed: {', '.join(GEOMETRIES)}")
+    overrides = {k: tuple(v) if isinstance(v, list) else v
+                 for k, v in parse_arguments(args.preset_args, "--set").items()}
+    preset = preset_for(args.algo, smooth=args.smooth, **overrides)
+    return train_run(args.geometry, preset, args.out, surrogate=args.surrogate, episodes=args.episodes,
+                     steps=args.steps, seed=args.seed, progress=not args.json)
+
+
+def _configure_validate(p: argparse.ArgumentParser) -> None:
+    from forgerl.dataset.engine import ENGINES
+    from forgerl.rl.validate import PROTOCOLS
+
+    p.add_argument("agent", metavar="RUN_OR_MODEL", help="train-policy run folder, agent zip, or 'shipped'")
+    p.add_argument("--geometry", required=True, help=f"one of: {', '.join(GEOMETRIES)}")
+    p.add_argument("--protocol", required=True, help=f"one of: {', '.join(PROTOCOLS)}")
+    p.add_argument("--surfaces", type=positive_int, help="surfaces of random/range (default 400/800)")
+    p.add_argument("--workers", type=int, default=1, help="episodes run in parallel (default 1)")
+    p.add_argument("--engine", default="local", help=f"one of: {', '.join(ENGINES)} (default local)")
+    p.add_argument("--surrogate", help="surrogate for the same surfaces (default: the run's, else the shipped one)")
+    p.add_argument("--mesh", metavar="NRxNZ", help="FE mesh (default: the geometry's)")
+    p.add_argument("--out", type=Path, help="cache folder of the episodes (default: RUN/validation)")
+    p.add_argument("--plot", type=Path, metavar="DIR", help="write the protocol's figures and JSON into DIR")
+
+
+def _validation_inputs(args: argparse.Namespace) -> tuple[dict[str, Any], str, Path]:
+    """(agent controller kwargs, surrogate, cache folder) of the validate-policy arguments."""
+    from forgerl.rl.agent_file import agent_path
+
+    if args.agent == "shipped":
+        agent_kwargs: dict[str, Any] = {}
+        surrogate, default_out = args.surrogate or "shipped", None
+    else:
+        path = Path(args.agent)
+        agent_kwargs = {"agent": str(agent_path(path))}
+        settings = path / "settings.json"
+        recorded = json.loads(settings.read_text())["surrogate"] if path.is_dir() and settings.is_file() else "shipped"
+        surrogate, default_out = args.surrogate or recorded, path / "validation" if path.is_dir() else None
+    out = args.out or default_out
+    if out is None:
+        raise InputError("--out is needed for an agent zip or the shipped agent (the episodes' cache folder)")
+    return agent_kwargs, surrogate, out
+
+
+def _run_validate(args: argparse.Namespace) -> dict[str, Any]:
+    from forgerl.dataset.engine import check_engine, check_workers
+    from forgerl.process import geometry_by_name
+    from forgerl.rl import validate as V
+    from forgerl.rl.agent_file import load_agent
+
+    if args.geometry not in GEOMETRIES:
+        raise InputError(f"--geometry {args.geometry!r} is not allowed; allowed: {', '.join(GEOMETRIES)}")
+    check_workers(args.workers)
+    check_engine(args.engine)
+    surfaces = V.protocol_surfaces(args.protocol, args.surfaces, args.seed)
+    agent_kwargs, surrogate, out = _validation_inputs(args)
+    load_agent(agent_kwargs.get("agent"), geometry_by_name(args.geometry))  # checks geometry and scaling first
+    fe_kwargs = {"mesh": args.mesh} if args.mesh else {}
+    arms = V.protocol_arms(args.protocol, agent_kwargs, fe_kwargs, {"model": surrogate})
+    folder = out / f"{args.protocol}_seed{args.seed}"
+    runs = V.run_protocol(args.geometry, args.protocol, arms, surfaces, folder, workers=args.workers,
+                          engine=args.engine, progress=not args.json)
+    figures: dict[str, Any] = {"geometry": args.geometry, "protocol": args.protocol, "agent": args.agent,
+                               "surrogate": surrogate, "mesh": args.mesh, "seed": args.seed,
+                               "surfaces": len(surfaces), "cache": str(folder)}
+    if args.protocol == "test":
+        figures.update(V.five_surface_figures(runs))
+    else:
+        figures.update(V.sigma_figures(runs, args.protocol))
+        V.write_sigma_table(runs, folder / "sigma_at_100s.csv")
+    if args.plot is not None:
+        figures["plots"] = _validation_plots(args, runs, figures)
+        (args.plot / f"{args.geometry}_validation_{args.protocol}.json").write_text(
+            json.dumps(figures, indent=1, allow_nan=False))
+    return figures
+
+
+def _validation_plots(args: argparse.Namespace, runs: dict[str, Any], figures: dict[str, Any]) -> list[str]:
+    from forgerl.rl import plots as P
+    from forgerl.rl.evaluate import plot_evaluation
+    from forgerl.rl.presets import SAVE_CRITERION
+
+    args.plot.mkdir(parents=True, exist_ok=True)
+    g, written = args.geometry, []
+    if args.protocol == "test":
+        written += plot_evaluation(runs["agent_fe"], args.plot)
+    else:
+        scales, sigma = P.sigma_arrays(runs)
+        name = f"fig{P.FIGURES[g]['histogram']}_{g}_sigma100_histogram_{args.protocol}.png"
+        P.plot_sigma_histogram(sigma, g, args.plot / name)
+        written.append(name)
+        if args.protocol == "range":
+            name = f"fig{P.FIGURES[g]['range']}_{g}_sigma100_vs_scale.png"
+            P.plot_sigma_range(scales, sigma, figures["agent_fe"]["held_range"], g, args.plot / name)
+            written.append(name)
+    log = Path(args.agent) / "training.csv"
+    if log.is_file():
+        name = f"fig{P.FIGURES[g]['training']}_{g}_training.png"
+        P.plot_training(P.read_training_log(log), g, SAVE_CRITERION[g], args.plot / name)
+        written.append(name)
+    return written
+
+
+def _summary_validate(figures: dict[str, Any]) -> str:
+    lines = [f"{figures['geometry']} / validate-policy --protocol {figures['protocol']} ({figures['surfaces']} "
+             f"surfaces, cache {figures['cache']})"]
+    if figures["protocol"] == "test":
+        for label, summary in figures["arms"].items():
+            lines.append(_summary(summary).replace(summary["controller"], f"{label} ({summary['controller']})", 1))
+        ratios = ", ".join(_number(r, 3) for r in figures["time_ratio_to_privileged_pid"])
+        lines.append(f"  time / privileged-PID time: {ratios}")
+    else:
+        for label in ("agent_fe", "agent_surrogate"):
+            row = figures[label]
+            lines.append(f"  {label}: outside ±2: {row['outside_2_mpa']}, outside ±5: {row['outside_5_mpa']} of "
+                         f"{row['surfaces']}; σ@100 s {row['sigma_min_mpa']:.1f} … {row['sigma_max_mpa']:.1f} MPa"
+                         + (f"; held ±2: {row['held_range']['2_mpa']}, ±5: {row['held_range']['5_mpa']}"
+                            if "held_range" in row else ""))
+    lines.append(f"  gap (FE vs surrogate): {json.dumps(figures['gap'])}")
+    return "\n".join(lines)
+
+
 COMMANDS = [
     Command(
         "evaluate",
@@ -110,5 +253,18 @@ COMMANDS = [
         _configure,
         _run,
         _summary,
-    )
+    ),
+    Command(
+        "train-policy",
+        "train a DDPG/TD3/SAC agent on the batched surrogate into a run folder",
+        _configure_train,
+        _run_train,
+    ),
+    Command(
+        "validate-policy",
+        "validate a trained agent on the FE (test, random or range protocol), the same surfaces on the surrogate",
+        _configure_validate,
+        _run_validate,
+        _summary_validate,
+    ),
 ]

@@ -29,6 +29,8 @@ class EvaluationTask:
     :param backend_kwargs: its factory's keyword arguments (the FE's ``mesh``, ...).
     :param surface_seed: seed of the surface's roughness.
     :param scale: λ_global of the surface.
+    :param max_steps: stop after this many intervals (None: the geometry's step limit); the validation's
+        σ-at-100-s protocols stop at 100.
     """
 
     geometry: str
@@ -38,6 +40,7 @@ class EvaluationTask:
     backend_kwargs: Mapping[str, Any]
     surface_seed: int
     scale: float
+    max_steps: int | None = None
 
 
 def run_evaluation_episode(task: EvaluationTask) -> Trajectory:
@@ -45,7 +48,8 @@ def run_evaluation_episode(task: EvaluationTask) -> Trajectory:
     geometry = geometry_by_name(task.geometry)
     surface = draw_surface(geometry, task.surface_seed, task.scale)
     process = make_process(geometry, task.backend, task.backend_kwargs)
-    return run_episode(process, make_controller(task.controller, task.controller_kwargs), surface)
+    controller = make_controller(task.controller, task.controller_kwargs)
+    return run_episode(process, controller, surface, max_steps=task.max_steps)
 
 
 def evaluate(

@@ -1,0 +1,206 @@
+"""One settings preset per algorithm (DDPG, TD3, SAC), every setting documented, and the agent built from it.
+
+The paper's DDPG (SPEC §6, Table 3; MATLAB's Reinforcement Learning Toolbox) mapped onto SB3:
+
+- **Networks**: actor 3 → 50 → 50 → 50 → 1, ReLU, tanh output (SB3's TD3 actor ends in tanh); critic with
+  the observation path 3 → 50 → 50 and the action path 1 → 50 added, then 50 → 50 → 1
+  (``forgerl.rl.policies.AddJoinCritic``). TD3 and SAC use the same sizes (SAC's actor outputs a mean and a
+  log-std head from the same 3 × 50 trunk and squashes with tanh).
+- **Replay 1e6, minibatch 256, learning rate 1e-3 (actor and critic), γ 0.99**: SB3's ``buffer_size``,
+  ``batch_size``, ``learning_rate``, ``gamma`` directly.
+- **Target smoothing factor 1e-3**: SB3's ``tau`` (Polyak: θ' ← τθ + (1 − τ)θ'). The paper also lists a
+  "soft update coefficient" 0.003. MATLAB's DDPG has only one such setting (``TargetSmoothFactor``, with
+  ``TargetUpdateFrequency`` 1); we read 0.003 as that factor of a different run and keep 1e-3, Table 3's
+  value; ``tau`` is a preset field, so ``--tau 0.003`` is one flag away. Neither value decides much here:
+  with several gradient steps per interval the target lags by ≈ 1/τ = 1000 gradient steps, a few
+  episodes.
+- **Ornstein–Uhlenbeck noise, "variance 0.1, decay 1e-6"**: MATLAB's OU model (R2020) is
+  x ← x + θ(μ − x)Ts + V·√Ts·N(0, 1) with ``MeanAttractionConstant`` θ = 0.15 by default and ``Variance``
+  V multiplied as a standard deviation despite its name; after every step V ← V(1 − ``VarianceDecayRate``).
+  SB3's ``OrnsteinUhlenbeckActionNoise`` is x ← x + θ(μ − x)dt + σ√dt·N(0, 1), so the mapping is σ = V,
+  θ = 0.15, dt = Ts = 1 s, on the tanh output (the action before the press-limit scale), plus the decay,
+  which SB3 lacks (``DecayingOUNoise``). A decay of 1e-6 per step is negligible over our budgets
+  (e^−0.1 after 1e5 steps of one env); it is kept for fidelity. (Reading V as a variance, σ = √0.1 ≈ 0.32,
+  was measured in SPEC §6: most early episodes then end at v < 0 within a few intervals.)
+
+What the paper's values leave open, and the choices made here (they decide the wall time, SPEC §6):
+
+- **Many envs**: ``n_envs`` = 32 surrogate episodes step in one torch call; an interval of 32 episodes
+  costs about what one costs, so experience is cheap and the gradient steps dominate the wall time.
+- **Replay ratio**: ``train_freq`` = 1 vector step (32 transitions) and ``gradient_steps`` = 8, i.e. one
+  gradient step per 4 transitions: cheap transitions are spent on more data, not on more updates per datum.
+- **Noise scale**: σ = 0.1 of the press limit is MATLAB's value read as above; its stationary standard
+  deviation σ/√(2θ) ≈ 0.18 of the press limit (±0.55 µm/s per interval on the cylinder) keeps early
+  episodes alive long enough to reach the plastic stretch, where the reward is earned.
+- **Learning starts**: 1000 transitions of SB3's warm-up, which draws actions uniformly in [−1, 1]: such a
+  random walk of ±3 µm/s steps from 5.2 µm/s reverses the die within a few intervals, so the warm-up is
+  kept short (it still shows the critic the −1000 of a reversing die) and the noisy actor explores the
+  rest, starting near Δv = 0, i.e. near the constant velocity, whose episodes run through the plastic
+  stretch.
+- **Reward scale**: the agent learns from 0.01 × the paper's reward (logs and the criterion use the
+  paper's): critic targets of order ±10 instead of ±1000 are reached within a few hundred Adam steps from
+  the default initialisation; a positive scale leaves the optimal policy unchanged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.noise import OrnsteinUhlenbeckActionNoise, VectorizedActionNoise
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.vec_env import VecEnv
+
+from forgerl.errors import InputError
+
+ALGORITHMS = ("ddpg", "td3", "sac")
+"""The algorithms ``train-policy --algo`` offers."""
+
+SAVE_CRITERION = {"cylinder": 400.0, "bone": 800.0}
+"""The paper's save criterion: the 50-episode average reward an agent must exceed (SPEC §6)."""
+
+
+@dataclass(frozen=True)
+class AgentPreset:
+    """Every setting of one training run (module docstring for the reasons)."""
+
+    algo: str = "ddpg"
+    """``ddpg``, ``td3`` or ``sac`` (SB3's classes of those names)."""
+    n_envs: int = 32
+    """Surrogate episodes stepped together (one ``SurrogateVecEnv``)."""
+    actor_layers: tuple[int, ...] = (50, 50, 50)
+    """Hidden widths of the actor (ReLU; tanh output)."""
+    critic_observation_path: tuple[int, ...] = (50, 50)
+    """Hidden widths of the critic's observation path (the last is the join width)."""
+    critic_common_path: tuple[int, ...] = (50,)
+    """Hidden widths of the critic's path after the join, then the linear Q unit."""
+    learning_rate: float = 1e-3
+    """Adam step size of actor and critic (Table 3)."""
+    buffer_size: int = 1_000_000
+    """Replay buffer capacity in transitions (Table 3)."""
+    batch_size: int = 256
+    """Minibatch size (Table 3)."""
+    gamma: float = 0.99
+    """Discount (Table 3)."""
+    tau: float = 1e-3
+    """Target smoothing factor (Table 3; module docstring for the 0.003)."""
+    noise_sigma: float = 0.1
+    """OU σ on the tanh action (MATLAB's "variance" V, module docstring); 0 turns the noise off (SAC explores
+    by its entropy term and uses none)."""
+    noise_theta: float = 0.15
+    """OU mean attraction θ (MATLAB's default)."""
+    noise_decay: float = 1e-6
+    """Relative decay of σ per env step (MATLAB's ``VarianceDecayRate``)."""
+    learning_starts: int = 1000
+    """Transitions of uniform random actions before the first gradient step."""
+    train_freq: int = 1
+    """Vector steps between two training phases."""
+    gradient_steps: int = 8
+    """Gradient steps per training phase."""
+    reward_scale: float = 0.01
+    """Factor on the reward the agent learns from (module docstring); logs and the criterion use the paper's."""
+    smooth_penalty: float = 0.0
+    """Reward penalty per unit |Δv| / press limit (the ``--smooth`` variant; 0: the paper's reward)."""
+    extra: dict[str, Any] = field(default_factory=dict)
+    """Algorithm-specific SB3 arguments (TD3's target noise, SAC's entropy coefficient)."""
+
+    def __post_init__(self) -> None:
+        if self.algo not in ALGORITHMS:
+            raise InputError(f"unknown algorithm {self.algo!r}; allowed: {', '.join(ALGORITHMS)}")
+        for name in ("n_envs", "buffer_size", "batch_size", "train_freq", "gradient_steps"):
+            if getattr(self, name) < 1:
+                raise InputError(f"{name}={getattr(self, name)} is not allowed; it must be ≥ 1")
+        if self.learning_starts < 0 or self.noise_sigma < 0 or self.smooth_penalty < 0 or self.reward_scale <= 0:
+            raise InputError("learning_starts, noise_sigma and smooth_penalty must be ≥ 0, reward_scale > 0")
+        if not 0.0 < self.tau <= 1.0 or not 0.0 < self.gamma < 1.0 or self.learning_rate <= 0.0:
+            raise InputError(f"tau {self.tau} must be in (0, 1], gamma {self.gamma} in (0, 1), learning_rate > 0")
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+SMOOTH_PENALTY = 1.0
+"""Penalty of the ``--smooth`` variant: a full-limit Δv costs one reward unit, a third of an in-band
+interval (+3), so the agent still prefers the band but no longer chatters between ±limit for it."""
+
+PRESETS: dict[str, AgentPreset] = {
+    "ddpg": AgentPreset(),
+    # TD3's defaults for the extras (target policy noise 0.2 clipped at 0.5, actor every 2nd update).
+    "td3": AgentPreset(algo="td3", extra={"policy_delay": 2, "target_policy_noise": 0.2, "target_noise_clip": 0.5}),
+    # SAC: entropy-driven exploration (no OU noise), automatic entropy coefficient; SB3's default τ 0.005
+    # would be a change of algorithm setting, so Table 3's τ stays.
+    "sac": AgentPreset(algo="sac", noise_sigma=0.0, extra={"ent_coef": "auto"}),
+}
+"""The preset of each algorithm."""
+
+
+def preset_for(algo: str, smooth: bool = False, **overrides: Any) -> AgentPreset:
+    """The preset of ``algo``, with the smooth penalty if asked and any field overridden by name."""
+    if algo not in PRESETS:
+        raise InputError(f"unknown algorithm {algo!r}; allowed: {', '.join(ALGORITHMS)}")
+    unknown = sorted(set(overrides) - set(AgentPreset.__dataclass_fields__))
+    if unknown:
+        allowed = ", ".join(AgentPreset.__dataclass_fields__)
+        raise InputError(f"unknown preset field(s) {', '.join(unknown)}; allowed: {allowed}")
+    preset = replace(PRESETS[algo], **overrides)
+    return replace(preset, smooth_penalty=SMOOTH_PENALTY) if smooth and preset.smooth_penalty == 0 else preset
+
+
+class DecayingOUNoise(OrnsteinUhlenbeckActionNoise):
+    """SB3's OU noise with MATLAB's variance decay: σ ← σ(1 − decay) after every sample.
+
+    :param mean: noise mean.
+    :param sigma: initial σ.
+    :param theta: mean attraction.
+    :param dt: sample time (s).
+    :param decay: relative decay of σ per sample.
+    """
+
+    def __init__(self, mean: np.ndarray, sigma: np.ndarray, theta: float, dt: float, decay: float) -> None:
+        super().__init__(mean=mean, sigma=sigma, theta=theta, dt=dt)
+        self.decay = decay
+
+    def __call__(self) -> np.ndarray:
+        noise = super().__call__()
+        self._sigma = self._sigma * (1.0 - self.decay)
+        return noise
+
+
+def build_agent(preset: AgentPreset, env: VecEnv, seed: int, tensorboard_log: str | None = None) -> OffPolicyAlgorithm:
+    """The SB3 algorithm of the preset on this vectorised env (CPU; torch threads are the caller's)."""
+    from stable_baselines3 import DDPG, SAC, TD3
+
+    from forgerl.rl.policies import AddJoinSACPolicy, AddJoinTD3Policy
+
+    policy_kwargs: dict[str, Any] = {
+        "net_arch": {"pi": list(preset.actor_layers), "qf": list(preset.critic_common_path)},
+        "critic_observation_path": preset.critic_observation_path,
+        "critic_common_path": preset.critic_common_path,
+    }
+    noise = None
+    if preset.noise_sigma > 0:
+        sigma = np.full(1, preset.noise_sigma)
+        single = DecayingOUNoise(np.zeros(1), sigma, preset.noise_theta, 1.0, preset.noise_decay)
+        noise = VectorizedActionNoise(single, env.num_envs)
+    common: dict[str, Any] = {
+        "learning_rate": preset.learning_rate,
+        "buffer_size": preset.buffer_size,
+        "learning_starts": preset.learning_starts,
+        "batch_size": preset.batch_size,
+        "tau": preset.tau,
+        "gamma": preset.gamma,
+        "train_freq": (preset.train_freq, "step"),
+        "gradient_steps": preset.gradient_steps,
+        "action_noise": noise,
+        "policy_kwargs": policy_kwargs,
+        "seed": seed,
+        "device": "cpu",
+        "verbose": 0,
+        "tensorboard_log": tensorboard_log,
+        **preset.extra,
+    }
+    if preset.algo == "sac":
+        return SAC(AddJoinSACPolicy, env, **common)
+    algorithm = DDPG if preset.algo == "ddpg" else TD3
+    return algorithm(AddJoinTD3Policy, env, **common)

@@ -1,0 +1,198 @@
+"""The agent: the paper's add-join critic, presets, training runs, the agent file, the controller, the
+validation rules and the CLI's bad-input paths."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from forgerl.episode import draw_surface, run_episode
+from forgerl.errors import InputError
+from forgerl.process import BONE, CYLINDER
+from forgerl.registry import make_controller
+from forgerl.rl.agent_file import LAST, load_agent
+from forgerl.rl.policies import AddJoinCritic, AddJoinQ
+from forgerl.rl.presets import build_agent, preset_for
+from forgerl.rl.train import TrainingReward, train_run
+from forgerl.rl.validate import band_counts, held_range, protocol_surfaces
+from forgerl.surrogate.process import SurrogateProcess
+from forgerl.surrogate.vec_env import SurrogateVecEnv
+from tests.cli import assert_usage_error, run_cli
+from tests.test_surrogate import random_surrogate
+
+
+@pytest.fixture(scope="module")
+def surrogate_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("surrogate") / "model.npz"
+    random_surrogate(CYLINDER, "grey", seed=4).save(path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory, surrogate_file):
+    """A tiny DDPG run (4 envs, 300 transitions) on a random-weight surrogate."""
+    out = tmp_path_factory.mktemp("runs") / "ddpg"
+    preset = preset_for("ddpg", n_envs=4, learning_starts=64, batch_size=32, gradient_steps=1)
+    summary = train_run("cylinder", preset, out, surrogate=str(surrogate_file), steps=300, progress=False)
+    return out, summary
+
+
+def test_add_join_q_is_the_sum_of_the_two_paths_and_passes_gradients_to_both():
+    torch.manual_seed(0)
+    q = AddJoinQ(3, 1)
+    obs, act = torch.randn(7, 3), torch.randn(7, 1, requires_grad=True)
+    value = q(obs, act)
+    assert value.shape == (7, 1)
+    joined = q.observation_path(obs) + q.action_path(act)
+    assert torch.allclose(value, q.common_path(joined))
+    assert q.observation_path[0].in_features == 3 and q.observation_path[-1].out_features == 50
+    assert q.action_path.in_features == 1 and q.action_path.out_features == 50
+    assert [m.out_features for m in q.common_path if isinstance(m, torch.nn.Linear)] == [50, 1]
+    value.sum().backward()
+    assert q.observation_path[0].weight.grad.abs().sum() > 0
+    assert q.action_path.weight.grad.abs().sum() > 0
+    assert act.grad.abs().sum() > 0  # the actor's gradient flows through the action path
+
+
+@pytest.mark.parametrize("algo", ["ddpg", "td3", "sac"])
+def test_every_algorithm_builds_the_paper_networks(algo, surrogate_file):
+    from forgerl.surrogate.artifact import load
+
+    env = TrainingReward(SurrogateVecEnv(load(surrogate_file), 2, pool_size=1), 0.01, 0.0)
+    model = build_agent(preset_for(algo), env, seed=0)
+    critic = model.policy.critic
+    assert isinstance(critic, AddJoinCritic)
+    assert all(isinstance(q, AddJoinQ) for q in critic.q_networks)
+    assert len(critic.q_networks) == (1 if algo == "ddpg" else 2)
+    # No concatenating layer (4 = 3 observations + 1 action inputs) is left in the critic.
+    assert not any(isinstance(m, torch.nn.Linear) and m.in_features == 4 for m in critic.modules())
+    q = critic(torch.zeros(5, 3), torch.zeros(5, 1))
+    assert all(v.shape == (5, 1) for v in q)
+    actor_widths = [m.out_features for m in model.policy.actor.modules() if isinstance(m, torch.nn.Linear)]
+    assert actor_widths[:3] == [50, 50, 50]
+
+
+def test_training_reward_scales_and_penalises_and_keeps_the_paper_reward(surrogate_file):
+    from forgerl.surrogate.artifact import load
+
+    env = TrainingReward(SurrogateVecEnv(load(surrogate_file), 3, pool_size=1), 0.5, 2.0)
+    env.reset()
+    _, shaped, _, infos = env.step(np.array([[1.0], [-0.5], [0.0]]))
+    paper = np.array([i["paper_reward"] for i in infos])
+    assert np.allclose(shaped, 0.5 * (paper - 2.0 * np.array([1.0, 0.5, 0.0])))
+
+
+def test_short_run_writes_the_run_folder_and_the_agent_checks_geometry(short_run):
+    out, summary = short_run
+    assert summary["steps"] >= 300 and summary["interrupted"] is False
+    for name in ("settings.json", "training.csv", "summary.json", LAST):
+        assert (out / name).is_file()
+    header = (out / "training.csv").read_text().splitlines()[0]
+    assert header == "episode,step,wall_s,reward,length,average_50,q0"
+    model, record = load_agent(out, CYLINDER)
+    assert record["geometry"] == "cylinder" and record["scaling"]["force_scale_n"] == CYLINDER.force_scale_n
+    with pytest.raises(InputError, match="agent of the cylinder, not of the bone"):
+        load_agent(out, BONE)
+
+
+def test_agent_with_other_scaling_is_refused(short_run, tmp_path, monkeypatch):
+    import dataclasses
+
+    out, _ = short_run
+    changed = dataclasses.replace(CYLINDER, force_scale_n=2 * CYLINDER.force_scale_n)
+    with pytest.raises(InputError, match="force_scale_n=5000.0; this code's cylinder has 10000.0"):
+        load_agent(out, changed)
+
+
+def test_controller_acts_within_the_press_limit_on_press_measurements(short_run, surrogate_file):
+    from forgerl.surrogate.artifact import load
+
+    out, _ = short_run
+    controller = make_controller("ddpg", {"agent": str(out)})
+    assert controller.privileged is False
+    process = SurrogateProcess(load(surrogate_file))
+    trajectory = run_episode(process, controller, draw_surface(CYLINDER, 3, 1.1), max_steps=20)
+    dv = np.array(trajectory.velocity_changes)
+    assert dv.size > 0 and np.all(np.abs(dv) <= CYLINDER.max_velocity_change_mm_s + 1e-15)
+    model, _ = load_agent(out, CYLINDER)
+    first = trajectory.measurements[0]
+    obs = np.array([first.force_n / 5000.0, first.die_velocity_mm_s / 0.05, 0.0], dtype=np.float32)
+    expected = float(model.predict(obs, deterministic=True)[0][0]) * CYLINDER.max_velocity_change_mm_s
+    assert dv[0] == pytest.approx(expected, rel=1e-6)
+
+
+def test_shipped_agents_load_for_their_geometry():
+    from importlib import resources
+
+    shipped = [g for g in (CYLINDER, BONE)
+               if resources.files("forgerl.rl").joinpath("agents", f"{g.name}.zip").is_file()]
+    assert CYLINDER in shipped
+    for geometry in shipped:
+        _, record = load_agent(None, geometry)
+        assert record["geometry"] == geometry.name
+
+
+def test_held_range_is_the_widest_interval_around_the_centre():
+    scales = np.linspace(0.8, 1.4, 61)  # step 0.01
+    inside = (scales >= 0.9 - 1e-9) & (scales <= 1.3 + 1e-9)
+    strict = held_range(scales, inside, share=1.0)
+    assert strict["low"] == pytest.approx(0.9) and strict["high"] == pytest.approx(1.3)
+    # One stray point outside at 1.2 breaks the all-inside interval there, not the 98 % one.
+    inside_stray = inside.copy()
+    inside_stray[np.argmin(np.abs(scales - 1.2))] = False
+    assert held_range(scales, inside_stray, share=1.0)["high"] < 1.2
+    loose = held_range(scales, inside_stray, share=0.97)
+    assert loose["low"] == pytest.approx(0.9) and loose["high"] == pytest.approx(1.3)
+    assert loose["share_inside"] == pytest.approx(40 / 41)
+    assert held_range(scales, np.zeros_like(inside)) is None
+    assert held_range(np.array([1.2, 1.3]), np.array([True, True])) is None  # nothing below the centre
+
+
+def test_band_counts_count_nan_as_outside():
+    counts = band_counts(np.array([61.0, 63.5, 59.1, 66.5, np.nan]))
+    assert counts == {"outside_2_mpa": 3, "outside_5_mpa": 2}
+
+
+def test_protocol_surfaces_are_prefix_stable_and_in_range():
+    a, b = protocol_surfaces("random", 10, 0), protocol_surfaces("random", 400, 0)
+    assert a == b[:10]
+    assert all(0.95 <= s.scale <= 1.28 for s in b)
+    assert all(0.785 <= s.scale <= 1.445 for s in protocol_surfaces("range", 800, 0))
+    assert [s.scale for s in protocol_surfaces("test", None, 0)] == [0.95, 1.0325, 1.115, 1.1975, 1.28]
+    with pytest.raises(InputError, match="five test surfaces"):
+        protocol_surfaces("test", 7, 0)
+
+
+def test_bad_input_is_one_line_and_exit_2(tmp_path, surrogate_file):
+    out = str(tmp_path / "run")
+    assert_usage_error(run_cli("train-policy", "--geometry", "cylinder", "--algo", "ppo", "--steps", "5",
+                               "--out", out), "unknown algorithm 'ppo'; allowed: ddpg, td3, sac")
+    assert_usage_error(run_cli("train-policy", "--geometry", "disc", "--steps", "5", "--out", out),
+                       "--geometry 'disc' is not allowed")
+    assert_usage_error(run_cli("train-policy", "--geometry", "cylinder", "--out", out,
+                               "--surrogate", str(surrogate_file)), "give a budget")
+    assert_usage_error(run_cli("train-policy", "--geometry", "cylinder", "--steps", "5", "--out", out,
+                               "--set", "n_envs=0", "--surrogate", str(surrogate_file)), "n_envs=0 is not allowed")
+    assert_usage_error(run_cli("train-policy", "--geometry", "cylinder", "--steps", "5", "--out", out,
+                               "--set", "gama=0.9"), "unknown preset field(s) gama")
+    assert_usage_error(run_cli("validate-policy", str(tmp_path / "none.zip"), "--geometry", "cylinder",
+                               "--protocol", "test", "--out", out), "no agent at")
+    assert_usage_error(run_cli("validate-policy", "shipped", "--geometry", "cylinder", "--protocol", "all",
+                               "--out", out), "unknown protocol 'all'")
+    assert_usage_error(run_cli("validate-policy", "shipped", "--geometry", "cylinder", "--protocol", "test",
+                               "--out", out, "--workers", "99"), "--workers must be between 1 and")
+
+
+def test_train_policy_command_runs_and_records_the_settings(tmp_path, surrogate_file):
+    out = tmp_path / "run"
+    result = run_cli("train-policy", "--geometry", "cylinder", "--steps", "64", "--surrogate", str(surrogate_file),
+                     "--set", "n_envs=2", "--set", "learning_starts=32", "--smooth", "--out", str(out), "--json")
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)
+    assert summary["smooth"] is True and summary["steps"] >= 64
+    settings = json.loads((out / "settings.json").read_text())
+    assert settings["preset"]["n_envs"] == 2 and settings["preset"]["smooth_penalty"] > 0
+    assert len(settings["surrogate_dataset_hash"]) == 64 and "--smooth" in settings["command"]
+    assert_usage_error(run_cli("train-policy", "--geometry", "cylinder", "--steps", "64", "--out", str(out)),
+                       "exists and is not an empty folder")
