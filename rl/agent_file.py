@@ -28,7 +28,10 @@ SHIPPED = {"cylinder": "cylinder.zip", "bone": "bone.zip"}
 """The agents shipped in ``rl/agents/``, by geometry."""
 
 CHOSEN = "agent_criterion.zip"
-"""The agent a run folder stands for: the one saved at the paper's criterion (else ``agent_last.zip``)."""
+"""The agent saved when the 50-episode average first exceeds the paper's criterion."""
+
+BEST = "agent_best.zip"
+"""The agent at the highest 50-episode average above the criterion."""
 
 LAST = "agent_last.zip"
 
@@ -54,10 +57,11 @@ def agent_path(agent: str | Path) -> Path:
     """The zip of an agent argument: a zip file, or a train-policy run folder (its chosen agent)."""
     path = Path(agent)
     if path.is_dir():
-        for name in (CHOSEN, LAST):
+        # The agent a run folder stands for: the best above the criterion, else the first, else the last.
+        for name in (BEST, CHOSEN, LAST):
             if (path / name).is_file():
                 return path / name
-        raise InputError(f"run folder {path} holds no agent ({CHOSEN} or {LAST})")
+        raise InputError(f"run folder {path} holds no agent ({BEST}, {CHOSEN} or {LAST})")
     if not path.is_file():
         raise InputError(f"no agent at {path} (an SB3 zip or a train-policy run folder is expected)")
     return path

@@ -232,7 +232,7 @@ def _summary_validate(figures: dict[str, Any]) -> str:
              f"surfaces, cache {figures['cache']})"]
     if figures["protocol"] == "test":
         for label, summary in figures["arms"].items():
-            lines.append(_summary(summary).replace(summary["controller"], f"{label} ({summary['controller']})", 1))
+            lines.append(_summary({**summary, "backend": label.rsplit("_", 1)[-1]}))
         ratios = ", ".join(_number(r, 3) for r in figures["time_ratio_to_privileged_pid"])
         lines.append(f"  time / privileged-PID time: {ratios}")
     else:

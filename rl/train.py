@@ -1,12 +1,13 @@
-"""Training an agent on the surrogate: the smooth-reward wrapper, the logging/saving callback and the run.
+"""Training an agent on the surrogate: the training-reward wrapper, the logging/saving callback and the run.
 
 A run folder holds ``settings.json`` (preset, seed, geometry, the surrogate's path and hash, the command
 that retrains it), ``training.csv`` (one row per episode: reward, length, 50-episode average, Q0 — the
 critic's value of the first observation and the actor's action, taken when the episode starts, as
 MATLAB's "Episode Q0"), TensorBoard events under ``tb/`` when TensorBoard is installed, the agents
-``agent_criterion.zip`` (saved when the 50-episode average first exceeds the paper's criterion, SPEC §6) and
-``agent_last.zip``, and ``summary.json`` (episodes, steps, wall times, steps/s). Ctrl-C (or SIGTERM) stops
-the run after the current step and still writes the last agent, the logs and the summary.
+``agent_criterion.zip`` (saved when the 50-episode average first exceeds the paper's criterion, SPEC §6),
+``agent_best.zip`` (the highest 50-episode average above the criterion so far) and ``agent_last.zip``, and
+``summary.json`` (episodes, steps, wall times, steps/s). Ctrl-C (or SIGTERM) stops the run after the current
+step and still writes the last agent, the logs and the summary.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from tqdm import tqdm
 
 from forgerl.errors import InputError
 from forgerl.process import geometry_by_name
-from forgerl.rl.agent_file import CHOSEN, LAST, agent_record, save_agent
+from forgerl.rl.agent_file import BEST, CHOSEN, LAST, agent_record, save_agent
 from forgerl.rl.presets import SAVE_CRITERION, AgentPreset, build_agent
 
 AVERAGE_WINDOW = 50
@@ -90,11 +91,13 @@ class TrainingLog(BaseCallback):
     :param episodes: stop after this many episodes (None: the step budget alone).
     :param progress: show a tqdm bar with the running average.
     :param total: the bar's total (episodes or steps).
+    :param reward_scale: the training reward's scale; Q0 is logged divided by it, in paper-reward units.
     """
 
     def __init__(self, out: Path, record: dict[str, Any], criterion: float, episodes: int | None, progress: bool,
-                 total: int) -> None:
+                 total: int, reward_scale: float = 1.0) -> None:
         super().__init__()
+        self.reward_scale = reward_scale
         self.out, self.record, self.criterion, self.episodes = out, record, criterion, episodes
         self.window: deque[float] = deque(maxlen=AVERAGE_WINDOW)
         self.episode = 0
@@ -115,7 +118,7 @@ class TrainingLog(BaseCallback):
     def _on_training_start(self) -> None:
         n = self.training_env.num_envs
         self._returns, self._lengths = np.zeros(n), np.zeros(n, dtype=np.int64)
-        self._q0 = critic_value(self.model, self.model._last_obs)
+        self._q0 = critic_value(self.model, self.model._last_obs) / self.reward_scale
 
     def _on_step(self) -> bool:
         assert self._returns is not None and self._lengths is not None and self._q0 is not None
@@ -129,7 +132,7 @@ class TrainingLog(BaseCallback):
                 self._finish(float(self._returns[i]), int(self._lengths[i]), float(self._q0[i]))
             self._returns[ended], self._lengths[ended] = 0.0, 0
             # new_obs of an ended env is already the next episode's first observation (auto-reset).
-            self._q0[ended] = critic_value(self.model, self.locals["new_obs"][ended])
+            self._q0[ended] = critic_value(self.model, self.locals["new_obs"][ended]) / self.reward_scale
         if self.episodes is None:
             self._bar.update(self.training_env.num_envs)
         return self.episodes is None or self.episode < self.episodes
@@ -148,7 +151,10 @@ class TrainingLog(BaseCallback):
         if full and average > self.criterion and self.criterion_episode is None:
             self.criterion_episode, self.criterion_wall_s = self.episode, wall
             save_agent(self.model, self.out / CHOSEN, self.record)
-        self.best_average = max(self.best_average, average) if full else self.best_average
+        if full and average > self.best_average:
+            self.best_average = average
+            if average > self.criterion:  # the best agent above the criterion, the paper's choice among them
+                save_agent(self.model, self.out / BEST, self.record)
         if self.episodes is not None:
             self._bar.update()
         self._bar.set_postfix(avg50=f"{average:.1f}", refresh=False)
@@ -230,7 +236,8 @@ def train_run(
     (out / "settings.json").write_text(json.dumps(settings, indent=1))
     model = build_agent(preset, env, seed)
     total_steps = steps if steps is not None else 10**12
-    log = TrainingLog(out, record, SAVE_CRITERION[g.name], episodes, progress, episodes or total_steps)
+    log = TrainingLog(out, record, SAVE_CRITERION[g.name], episodes, progress, episodes or total_steps,
+                      preset.reward_scale)
     start = time.perf_counter()
     interrupted = False
     previous = signal.signal(signal.SIGTERM, _interrupt)
