@@ -44,6 +44,10 @@ def plot_training(log: Mapping[str, np.ndarray], geometry: str, criterion: float
     low = max(-1200.0, float(np.percentile(log["reward"], 5)) - 50.0) if log["reward"].size else -1200.0
     ax.set(xlabel="episode", ylabel="reward", ylim=(low, None),
            title=f"Fig. {FIGURES[geometry]['training']}: training on the surrogate, {geometry}")
+    _save(plt, fig, ax, path)
+
+
+def _save(plt: Any, fig: Any, ax: Any, path: Path) -> None:
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -67,10 +71,7 @@ def plot_sigma_histogram(sigma: Mapping[str, np.ndarray], geometry: str, path: P
         ax.hist(v[np.isfinite(v)], bins=bins, histtype="step", lw=1.5, label=f"{label} ({v.size})")
     ax.set(xlabel="element stress σ at 100 s (MPa)", ylabel="surfaces",
            title=f"Fig. {FIGURES[geometry]['histogram']}: σ at 100 s, λ ∈ U(0.95, 1.28), {geometry}")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(plt, fig, ax, path)
 
 
 def plot_sigma_range(scales: Mapping[str, np.ndarray], sigma: Mapping[str, np.ndarray], held: Mapping[str, Any],
@@ -88,10 +89,7 @@ def plot_sigma_range(scales: Mapping[str, np.ndarray], sigma: Mapping[str, np.nd
                 ax.axvline(x, color="k", ls=style, lw=0.8)
     ax.set(xlabel="λ_global", ylabel="element stress σ at 100 s (MPa)",
            title=f"Fig. {FIGURES[geometry]['range']}: σ at 100 s vs λ_global, {geometry} (lines: held range, FE)")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(plt, fig, ax, path)
 
 
 def sigma_arrays(runs: Mapping[str, Sequence[Trajectory]]) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:

@@ -96,7 +96,7 @@ def test_short_run_writes_the_run_folder_and_the_agent_checks_geometry(short_run
         load_agent(out, BONE)
 
 
-def test_agent_with_other_scaling_is_refused(short_run, tmp_path, monkeypatch):
+def test_agent_with_other_scaling_is_refused(short_run):
     import dataclasses
 
     out, _ = short_run
