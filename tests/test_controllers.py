@@ -26,13 +26,13 @@ def _run(geometry, name, scale=1.115, seed=3, **kwargs):
 
 
 def test_names_and_privilege_flags():
-    assert CONTROLLERS.names() == ("constant-rate", "constant-velocity", "fixed", "pid", "privileged-pid")
+    assert CONTROLLERS.names() == ("constant-rate", "constant-velocity", "fixed", "pid", "privileged-pid", "ddpg")
     for name in CONTROLLERS.names():
         c = make_controller(name)
         assert c.name == name
         assert c.privileged == (name == "privileged-pid")
-    with pytest.raises(InputError, match="unknown controller 'ddpg'; allowed: constant-rate, constant-velocity"):
-        make_controller("ddpg")
+    with pytest.raises(InputError, match="unknown controller 'ppo'; allowed: constant-rate, constant-velocity"):
+        make_controller("ppo")
 
 
 def test_arguments_reach_the_controllers():

@@ -130,7 +130,7 @@ def test_evaluate_command_marks_privileged_on_the_bone(tmp_path):
 @pytest.mark.parametrize(
     "args,fragment",
     [
-        (["--geometry", "cylinder", "--controller", "ddpg"], "unknown controller 'ddpg'"),
+        (["--geometry", "cylinder", "--controller", "ppo"], "unknown controller 'ppo'"),
         (["--geometry", "disc", "--controller", "pid"], "unknown geometry 'disc'"),
         (["--geometry", "cylinder", "--controller", "pid", "--backend", "abaqus"], "unknown backend 'abaqus'"),
         (["--geometry", "cylinder", "--controller", "pid", "--scales", "1.0,x"], "--scales"),

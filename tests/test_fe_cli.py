@@ -184,7 +184,7 @@ def test_a_failed_solve_reports_status_failed_and_keeps_the_intervals_done(
         (["--controller", "constant-velocity", "--velocity", "-0.01"], ["-0.01", "mm/s"]),
         (["--controller", "constant-velocity", "--velocity", "0"], ["0.0", "mm/s"]),
         (["--controller", "constant-rate", "--velocity", "0.01"], ["'velocity_mm_s'", "constant-rate", "rate_per_s"]),
-        (["--controller", "ddpg"], ["'ddpg'", "constant-velocity"]),
+        (["--controller", "ppo"], ["'ppo'", "constant-velocity"]),
         (["--controller", "fixed", "--backend-arg", "mesh=3x4", "--mesh", "3x4"], ["mesh is given twice"]),
         (["--controller", "fixed", "--mesh", "20by32"], ["'20by32'", "NRxNZ"]),
         (["--controller", "fixed", "--friction", "-0.1"], ["-0.1", "≥ 0"]),
