@@ -182,10 +182,13 @@ CONTROLLERS = Registry(
         "privileged-pid": "forgerl.controllers:privileged_pid",
         "mpc": "forgerl.mpc.controller:MPC",
         "privileged-mpc": "forgerl.mpc.controller:PrivilegedMPC",
+        "ddpg": "forgerl.rl.controller:AgentController",
     },
 )
 """Controllers; ``privileged-pid`` and ``privileged-mpc`` read σ (best-case references, no press can run
-them; the privileged MPC is also given the surface); ``mpc`` plans on the surrogate from d, F, v only."""
+them; the privileged MPC is also given the surface); ``mpc`` plans on the surrogate from d, F, v only;
+``ddpg`` is a trained agent (argument ``agent``: an SB3 zip or a ``train-policy`` run folder, default the
+shipped one)."""
 
 
 def register_backend(name: str, factory: str | Factory, *, replace: bool = False) -> None:
