@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from pathlib import Path
 from typing import Any
 
 from forgerl.cli import (
@@ -129,7 +130,7 @@ def _configure_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("--surrogate", help="surrogate model file or train-surrogate run folder (default: the shipped one)")
     p.add_argument("--set", action="append", metavar="FIELD=VALUE", dest="preset_args",
                    help="override a preset field (repeatable), e.g. n_envs=16, tau=0.003")
-    p.add_argument("--out", type=Path, required=True, help="run folder (new or empty)")
+    p.add_argument("--out", type=path_option, required=True, help="run folder (new or empty)")
 
 
 def _run_train(args: argparse.Namespace) -> dict[str, Any]:
@@ -158,8 +159,8 @@ def _configure_validate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--engine", default="local", help=f"one of: {', '.join(ENGINES)} (default local)")
     p.add_argument("--surrogate", help="surrogate for the same surfaces (default: the run's, else the shipped one)")
     p.add_argument("--mesh", metavar="NRxNZ", help="FE mesh (default: the geometry's)")
-    p.add_argument("--out", type=Path, help="cache folder of the episodes (default: RUN/validation)")
-    p.add_argument("--plot", type=Path, metavar="DIR", help="write the protocol's figures and JSON into DIR")
+    p.add_argument("--out", type=path_option, help="cache folder of the episodes (default: RUN/validation)")
+    p.add_argument("--plot", type=path_option, metavar="DIR", help="write the protocol's figures and JSON into DIR")
 
 
 def _validation_inputs(args: argparse.Namespace) -> tuple[dict[str, Any], str, Path]:
