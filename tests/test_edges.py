@@ -369,7 +369,11 @@ def test_case9_reordering_scales_leaves_each_surface_figure_unchanged(capsys: py
         code, out, _ = _main(capsys, "evaluate", "--geometry", "cylinder", "--controller", "pid", "--backend",
                              "homogeneous", "--scales", scales, "--json")
         assert code == 0
-        return {row["global_scale"]: row for row in json.loads(out)["per_surface"]}
+        # Compute per control step is the computer's time, not a figure of the surface: it differs run to run.
+        return {
+            row["global_scale"]: {k: v for k, v in row.items() if not k.startswith("compute_per_step")}
+            for row in json.loads(out)["per_surface"]
+        }
 
     for forward, backward in (("0.95,1.28", "1.28,0.95"), ("1.0,1.2,1.4", "1.4,1.0,1.2")):
         assert rows(forward) == rows(backward)
