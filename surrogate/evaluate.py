@@ -128,22 +128,22 @@ def error_table(iv: Intervals, prediction: dict[str, np.ndarray]) -> dict[str, A
 def closed_loop(surrogate: Surrogate, *, workers: int = 1, mesh: str | None = None, seed: int = 0) -> dict[str, Any]:
     """The baselines on the surrogate and on the FE, five test surfaces each (module docstring)."""
     from forgerl.episode import draw_surface
-    from forgerl.material.surface import TEST_SCALES, surface_seeds
+    from forgerl.material.surface import TEST_SCALES
     from forgerl.registry import make_controller
     from forgerl.rl.evaluate import evaluate
     from forgerl.rl.metrics import summarise
 
     geometry = geometry_by_name(surrogate.geometry)
-    seeds = surface_seeds(seed, len(TEST_SCALES))
     process = SurrogateProcess(surrogate)
     table: dict[str, Any] = {}
     runs: dict[str, dict[str, list[Trajectory]]] = {}
     for name in CLOSED_LOOP_CONTROLLERS:
         fe = evaluate(geometry.name, name, TEST_SCALES, backend="fe", backend_kwargs={"mesh": mesh}, seed=seed,
                       workers=workers)
+        # The FE episodes' own surfaces, so both processes meet the same ones by construction.
         model = [
-            run_episode(process, make_controller(name), draw_surface(geometry, s, x))
-            for s, x in zip(seeds, TEST_SCALES, strict=True)
+            run_episode(process, make_controller(name), draw_surface(geometry, t.surface_seed, t.global_scale))
+            for t in fe
         ]
         runs[name] = {"fe": fe, "surrogate": model}
         table[name] = _compare(summarise(fe), summarise(model))
