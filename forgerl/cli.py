@@ -136,6 +136,7 @@ COMMAND_MODULES = (
     "forgerl.surrogate.commands",
     "forgerl.rl.commands",
     "forgerl.mpc.commands",
+    "forgerl.pipeline",
     "forgerl.benchmarks",
 )
 
@@ -174,6 +175,13 @@ def build_parser(commands: Sequence[Command]) -> argparse.ArgumentParser:
 
 def _default_summary(figures: Figures) -> str:
     return "\n".join(f"{key}: {value}" for key, value in figures.items())
+
+
+def run_subcommand(argv: Sequence[str]) -> Figures:
+    """Parse and run one subcommand in this process and return its figures (``forgerl run-all``'s stages); its
+    errors propagate to the caller's handling."""
+    args = build_parser(_commands()).parse_args(list(argv))
+    return args._command.run(args)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -22,6 +22,8 @@ def _configure(p: argparse.ArgumentParser) -> None:
                    help=f"comma-separated rows (default: {', '.join(REPORT_CONTROLLERS)})")
     p.add_argument("--model", help="surrogate of the MPCs: a model file or train-surrogate run folder "
                                    "(default: the shipped one)")
+    p.add_argument("--agent", help="agent of the ddpg row: an agent zip or train-policy run folder "
+                                   "(default: the shipped one)")
     add_backend_arguments(p)
     p.add_argument("--workers", type=int, default=1, help="episodes run in parallel (default 1)")
     p.add_argument("--out", type=Path, required=True, help="folder of report.md, report.json, figures, cache")
@@ -40,9 +42,10 @@ def _run(args: argparse.Namespace) -> dict[str, Any]:
     surfaces = report_surfaces(args.surfaces, args.seed)
     args.out.mkdir(parents=True, exist_ok=True)
     run = run_report(args.out, args.geometry, controllers, surfaces, backend=backend, backend_kwargs=backend_kwargs,
-                     model=args.model, workers=args.workers, progress=not args.json)
+                     model=args.model, agent=args.agent, workers=args.workers, progress=not args.json)
     settings = {"backend": backend, "backend_kwargs": backend_kwargs, "surfaces": args.surfaces, "seed": args.seed,
-                "model": args.model or "shipped", "controllers": controllers}
+                "model": args.model or "shipped",
+                "agent": args.agent or "shipped", "controllers": controllers}
     report = write_report(args.out, args.geometry, run, surfaces, settings)
     report["wall_time_s"] = time.perf_counter() - start
     return report

@@ -32,10 +32,10 @@ from forgerl.rl.evaluate import EvaluationTask
 REPORT_CONTROLLERS = ("constant-rate", "fixed", "pid", "ddpg", "mpc", "privileged-pid", "privileged-mpc")
 """The rows of the report, in order."""
 
-MODEL_CONTROLLERS = ("mpc", "privileged-mpc")
-"""Controllers that take the surrogate (``model``) argument: their cache key holds the model file's hash."""
+ARTIFACT_ARGUMENTS = {"mpc": "model", "privileged-mpc": "model", "ddpg": "agent"}
+"""Controllers that load a learned file, and the argument naming it: their cache key holds the file's hash."""
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 """Bumped when what an episode record holds changes, so old cache files are not read as new ones."""
 
 STRESS_TIME_S = 100.0
@@ -57,24 +57,30 @@ class ReportTask:
     """One episode of the report (picklable for the process pool).
 
     :param evaluation: the episode (``forgerl.rl.evaluate.EvaluationTask``).
-    :param model_hash: SHA-256 of the surrogate for the MPCs ("" for the others).
+    :param artifact_hash: SHA-256 of the learned file the controller loads: the surrogate of the MPCs, the
+        agent of ``ddpg`` ("" for the others).
     """
 
     evaluation: EvaluationTask
-    model_hash: str = ""
+    artifact_hash: str = ""
 
     @property
     def key(self) -> str:
-        fields = {"version": CACHE_VERSION, **asdict(self.evaluation), "model_hash": self.model_hash}
-        # The model enters by its content (the hash), not by where it lies: a copy or a moved run folder is
-        # the same model.
-        fields["controller_kwargs"] = {k: v for k, v in fields["controller_kwargs"].items() if k != "model"}
+        fields = {"version": CACHE_VERSION, **asdict(self.evaluation), "artifact_hash": self.artifact_hash}
+        # A learned file enters by its content (the hash), not by where it lies: a copy or a moved run folder
+        # is the same model, and a retrained one at the same path is not.
+        fields["controller_kwargs"] = {k: v for k, v in fields["controller_kwargs"].items()
+                                       if k not in ARTIFACT_ARGUMENTS.values()}
         text = json.dumps(fields, sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:20]
 
     @property
     def cache_name(self) -> str:
         return f"{self.evaluation.controller}_{self.evaluation.surface_seed}_{self.key}.json"
+
+
+def _file_hash(data: bytes | None) -> str:
+    return hashlib.sha256(data).hexdigest() if data is not None else "missing"
 
 
 def model_hash(model: str | None, geometry: str) -> str:
@@ -86,11 +92,25 @@ def model_hash(model: str | None, geometry: str) -> str:
 
     if model is None or str(model) == "shipped":
         resource = resources.files("forgerl.surrogate").joinpath("models", SHIPPED.get(geometry, "-"))
-        data = resource.read_bytes() if resource.is_file() else None
-    else:
-        path = Path(model) / MODEL_FILE if Path(model).is_dir() else Path(model)
-        data = path.read_bytes() if path.is_file() else None
-    return hashlib.sha256(data).hexdigest() if data is not None else "missing"
+        return _file_hash(resource.read_bytes() if resource.is_file() else None)
+    path = Path(model) / MODEL_FILE if Path(model).is_dir() else Path(model)
+    return _file_hash(path.read_bytes() if path.is_file() else None)
+
+
+def agent_hash(agent: str | None, geometry: str) -> str:
+    """SHA-256 of the agent zip ``ddpg`` loads (a zip, a run folder, or the shipped one); "missing" when there is
+    none (the row then fails with the loader's reason)."""
+    from importlib import resources
+
+    from forgerl.rl.agent_file import SHIPPED, agent_path
+
+    if agent is None or str(agent) == "shipped":
+        resource = resources.files("forgerl.rl").joinpath("agents", SHIPPED.get(geometry, "-"))
+        return _file_hash(resource.read_bytes() if resource.is_file() else None)
+    try:
+        return _file_hash(agent_path(agent).read_bytes())
+    except InputError:
+        return "missing"
 
 
 def report_surfaces(surfaces: str, seed: int) -> list[tuple[int, float]]:
@@ -151,20 +171,25 @@ class ReportRun:
 
 def report_tasks(
     geometry: str, controllers: Sequence[str], surfaces: Sequence[tuple[int, float]], backend: str,
-    backend_kwargs: Mapping[str, Any], model: str | None,
+    backend_kwargs: Mapping[str, Any], model: str | None, agent: str | None = None,
 ) -> tuple[dict[str, list[ReportTask]], dict[str, str]]:
-    """The tasks of each available controller, and the reason of each unavailable one."""
+    """The tasks of each available controller, and the reason of each unavailable one.
+
+    :param model: the MPCs' surrogate (None: the shipped one).
+    :param agent: the ``ddpg`` row's agent zip or run folder (None: the shipped one).
+    """
     from forgerl.registry import CONTROLLERS
 
     tasks: dict[str, list[ReportTask]] = {}
     unavailable: dict[str, str] = {}
-    digest = model_hash(model, geometry)
+    files = {"model": (model, model_hash(model, geometry)), "agent": (agent, agent_hash(agent, geometry))}
     for name in controllers:
         if name not in CONTROLLERS.names():
             unavailable[name] = f"no {name!r} controller is registered in this installation"
             continue
-        kwargs = {"model": model} if name in MODEL_CONTROLLERS and model is not None else {}
-        tag = digest if name in MODEL_CONTROLLERS else ""
+        argument = ARTIFACT_ARGUMENTS.get(name)
+        path, tag = files[argument] if argument else (None, "")
+        kwargs = {argument: str(path)} if argument and path is not None else {}
         tasks[name] = [ReportTask(EvaluationTask(geometry, name, kwargs, backend, dict(backend_kwargs), s, x), tag)
                        for s, x in surfaces]
     return tasks, unavailable
@@ -173,14 +198,14 @@ def report_tasks(
 def run_report(
     out: Path, geometry: str, controllers: Sequence[str], surfaces: Sequence[tuple[int, float]], *,
     backend: str = "fe", backend_kwargs: Mapping[str, Any] | None = None, model: str | None = None,
-    workers: int = 1, progress: bool = True,
+    agent: str | None = None, workers: int = 1, progress: bool = True,
 ) -> ReportRun:
     """Run (or load from ``out/cache``) every controller on every surface."""
     from forgerl.dataset.engine import run_tasks
     from forgerl.registry import make_process
 
     make_process(geometry_by_name(geometry), backend, dict(backend_kwargs or {}))  # bad input fails before any run
-    tasks, unavailable = report_tasks(geometry, controllers, surfaces, backend, backend_kwargs or {}, model)
+    tasks, unavailable = report_tasks(geometry, controllers, surfaces, backend, backend_kwargs or {}, model, agent)
     cache = out / "cache"
     cache.mkdir(parents=True, exist_ok=True)
     run = ReportRun(unavailable=unavailable)

@@ -185,3 +185,23 @@ def test_report_completes_when_a_controller_fails(tmp_path):
 def test_report_bad_surfaces_is_one_line():
     assert_usage_error(run_cli("report", "--geometry", "cylinder", "--surfaces", "-3", "--out", "unused", "--json"),
                        "--surfaces")
+
+
+def test_report_ddpg_key_follows_the_agent_file_not_its_path(tmp_path):
+    from importlib import resources
+
+    from forgerl.mpc.report import report_tasks
+
+    shipped = resources.files("forgerl.rl").joinpath("agents", "cylinder.zip").read_bytes()
+    (tmp_path / "copy.zip").write_bytes(shipped)
+    (tmp_path / "other.zip").write_bytes(shipped + b"\0")
+
+    def key(agent):
+        tasks, _ = report_tasks("cylinder", ["ddpg", "pid"], [(7, 1.1)], "homogeneous", {}, None, agent)
+        return tasks["ddpg"][0].key, tasks["pid"][0].key
+
+    assert key(None) == key(str(tmp_path / "copy.zip"))
+    assert key(str(tmp_path / "other.zip"))[0] != key(None)[0]
+    assert key(str(tmp_path / "other.zip"))[1] == key(None)[1]  # rows without a learned file do not change
+    tasks, _ = report_tasks("cylinder", ["ddpg"], [(7, 1.1)], "homogeneous", {}, None, str(tmp_path / "copy.zip"))
+    assert tasks["ddpg"][0].evaluation.controller_kwargs == {"agent": str(tmp_path / "copy.zip")}
