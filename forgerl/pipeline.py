@@ -38,7 +38,8 @@ RESTARTED_STAGES = ("surrogate", "policy")
 class PipelinePreset:
     """The settings of one whole run (each stage's own defaults fill in the rest).
 
-    :param mesh: FE mesh ``NRxNZ`` of the dataset, the validation and the report (None: the geometry's default).
+    :param meshes: FE mesh ``NRxNZ`` of the dataset, the validation and the report, per geometry (a geometry
+        not listed: its default mesh).
     :param dataset_episodes: FE rollouts of the dataset.
     :param surrogate_iterations: Adam steps of the grey-box surrogate.
     :param algo: the agent's algorithm (``ddpg``, ``td3``, ``sac``).
@@ -50,7 +51,7 @@ class PipelinePreset:
     :param wall_estimate: what the preset takes on 2 cores, for the help text.
     """
 
-    mesh: str | None
+    meshes: dict[str, str]
     dataset_episodes: int
     surrogate_iterations: int
     algo: str
@@ -63,11 +64,11 @@ class PipelinePreset:
 
 
 PRESETS: dict[str, PipelinePreset] = {
-    "quick": PipelinePreset(mesh="10x16", dataset_episodes=40, surrogate_iterations=400, algo="sac",
-                            policy_steps=120_000, random_surfaces=20, range_surfaces=20, report_surfaces="test",
-                            workers=2, wall_estimate="≈ 15 min"),
-    "paper": PipelinePreset(mesh=None, dataset_episodes=300, surrogate_iterations=800, algo="sac",
-                            policy_steps=400_000, random_surfaces=400, range_surfaces=800, report_surfaces="test",
+    "quick": PipelinePreset(meshes={"cylinder": "10x16", "bone": "48x8"}, dataset_episodes=40,
+                            surrogate_iterations=400, algo="sac", policy_steps=120_000, random_surfaces=20,
+                            range_surfaces=20, report_surfaces="test", workers=2, wall_estimate="≈ 15 min"),
+    "paper": PipelinePreset(meshes={}, dataset_episodes=300, surrogate_iterations=800, algo="sac",
+                            policy_steps=1_200_000, random_surfaces=400, range_surfaces=800, report_surfaces="test",
                             workers=2, wall_estimate="≈ 5 h (cylinder)"),
 }
 """``quick``: every figure and the report on coarse meshes and short budgets (the CI-sized path); ``paper``: the
@@ -88,7 +89,7 @@ class Stage:
 
 def plan(geometry: str, preset: PipelinePreset, seed: int) -> list[Stage]:
     """The stages of one run, in order."""
-    mesh = ("--mesh", preset.mesh) if preset.mesh else ()
+    mesh = ("--mesh", preset.meshes[geometry]) if geometry in preset.meshes else ()
     common = ("--geometry", geometry, "--seed", str(seed))
     workers = ("--workers", str(preset.workers))
     agent = ("{out}/policy", "--surrogate", "{out}/surrogate")

@@ -233,7 +233,9 @@ def _validation_plots(args: argparse.Namespace, runs: dict[str, Any], figures: d
             name = f"fig{P.FIGURES[g]['range']}_{g}_sigma100_vs_scale.png"
             P.plot_sigma_range(scales, sigma, figures["agent_fe"]["held_range"], g, args.plot / name)
             written.append(name)
-    log = Path(args.agent) / "training.csv"
+    # A run folder's log, or the log beside an agent zip of a run folder.
+    agent = Path(args.agent)
+    log = (agent if agent.is_dir() else agent.parent) / "training.csv"
     if log.is_file():
         name = f"fig{P.FIGURES[g]['training']}_{g}_training.png"
         P.plot_training(P.read_training_log(log), g, SAVE_CRITERION[g], args.plot / name)

@@ -37,6 +37,11 @@ What the paper's values leave open, and the choices made here (they decide the w
   kept short (it still shows the critic the −1000 of a reversing die) and the noisy actor explores the
   rest, starting near Δv = 0, i.e. near the constant velocity, whose episodes run through the plastic
   stretch.
+- **Which algorithm ships**: on the same surrogate and budget, the paper's DDPG collapsed to reversing the
+  die (every episode −1000) and TD3's noisy training average never passed the criterion (its deterministic
+  policy held σ 1–4 MPa above the band); SAC (automatic entropy, no OU noise) passed the criterion after
+  ≈ 6 min and kept improving, so the shipped agents are SAC. DDPG stays the default of ``train-policy``
+  because it is the paper's algorithm.
 - **Reward scale**: the agent learns from 0.01 × the paper's reward (logs and the criterion use the
   paper's): critic targets of order ±10 instead of ±1000 are reached within a few hundred Adam steps from
   the default initialisation; a positive scale leaves the optimal policy unchanged.

@@ -196,3 +196,18 @@ def test_train_policy_command_runs_and_records_the_settings(tmp_path, surrogate_
     assert len(settings["surrogate_dataset_hash"]) == 64 and "--smooth" in settings["command"]
     assert_usage_error(run_cli("train-policy", "--geometry", "cylinder", "--steps", "64", "--out", str(out)),
                        "exists and is not an empty folder")
+
+
+@pytest.mark.slow
+def test_a_short_seeded_sac_run_on_the_shipped_surrogate_learns_to_stop_reversing_the_die(tmp_path):
+    """16,000 transitions (≈ 1 min): the first episodes mostly reverse the die (−1000 and more) or overshoot;
+    the last ones mostly run to the stroke. Measured on this seed: first 30 episodes −2128 mean, 90 %
+    reversing; last 30 −688, 30 % reversing."""
+    import csv
+
+    train_run("cylinder", preset_for("sac", n_envs=16), tmp_path / "run", steps=16_000, seed=0, progress=False)
+    rows = list(csv.DictReader((tmp_path / "run" / "training.csv").open()))
+    rewards = np.array([float(row["reward"]) for row in rows])
+    first, last = rewards[:30], rewards[-30:]
+    assert last.mean() > first.mean() + 1000
+    assert (last <= -1000).mean() < 0.5 < (first <= -1000).mean()
