@@ -38,9 +38,7 @@ AVERAGE_WINDOW = 50
 
 CSV_FIELDS = ("episode", "step", "wall_s", "reward", "length", "average_50", "q0")
 
-RETRAIN = (
-    "forgerl train-policy --geometry {geometry} --algo {algo}{smooth} --episodes {episodes} --seed {seed} --out RUN"
-)
+RETRAIN = "forgerl train-policy --geometry {geometry} --algo {algo}{smooth}{budget} --seed {seed} --out RUN"
 """The command recorded in a run folder (the surrogate is the shipped one unless ``--surrogate`` is added)."""
 
 
@@ -186,6 +184,16 @@ def check_out(out: Path) -> None:
         raise InputError(f"--out {out} exists and is not an empty folder; choose a new one")
 
 
+def _overrides(preset: AgentPreset) -> str:
+    """The ``--set FIELD=VALUE`` flags that turn the algorithm's preset into this one (for the recorded command)."""
+    from forgerl.rl.presets import preset_for
+
+    base = preset_for(preset.algo, smooth=preset.smooth_penalty > 0).to_json()
+    changed = {k: v for k, v in preset.to_json().items() if v != base[k]}
+    return "".join(f" --set {k}={','.join(map(str, v)) if isinstance(v, list | tuple) else v}"
+                   for k, v in changed.items())
+
+
 def train_run(
     geometry: str,
     preset: AgentPreset,
@@ -230,8 +238,10 @@ def train_run(
         "episodes": episodes,
         "steps": steps,
         "criterion": SAVE_CRITERION[g.name],
-        "command": RETRAIN.format(geometry=g.name, algo=preset.algo, episodes=episodes or "N", seed=seed,
-                                  smooth=" --smooth" if preset.smooth_penalty else ""),
+        "command": RETRAIN.format(geometry=g.name, algo=preset.algo, seed=seed,
+                                  smooth=" --smooth" if preset.smooth_penalty else "",
+                                  budget=(f" --episodes {episodes}" if episodes else "")
+                                  + (f" --steps {steps}" if steps else "") + _overrides(preset)),
     }
     (out / "settings.json").write_text(json.dumps(settings, indent=1))
     model = build_agent(preset, env, seed)

@@ -193,7 +193,10 @@ def test_train_policy_command_runs_and_records_the_settings(tmp_path, surrogate_
     assert summary["smooth"] is True and summary["steps"] >= 64
     settings = json.loads((out / "settings.json").read_text())
     assert settings["preset"]["n_envs"] == 2 and settings["preset"]["smooth_penalty"] > 0
-    assert len(settings["surrogate_dataset_hash"]) == 64 and "--smooth" in settings["command"]
+    assert len(settings["surrogate_dataset_hash"]) == 64
+    # The recorded command is the one that ran (budget, overrides; the surrogate is named separately).
+    assert settings["command"] == ("forgerl train-policy --geometry cylinder --algo ddpg --smooth --steps 64 "
+                                   "--set n_envs=2 --set learning_starts=32 --seed 0 --out RUN")
     assert_usage_error(run_cli("train-policy", "--geometry", "cylinder", "--steps", "64", "--out", str(out)),
                        "exists and is not an empty folder")
 
