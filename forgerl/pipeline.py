@@ -92,7 +92,6 @@ def plan(geometry: str, preset: PipelinePreset, seed: int) -> list[Stage]:
     mesh = ("--mesh", preset.meshes[geometry]) if geometry in preset.meshes else ()
     common = ("--geometry", geometry, "--seed", str(seed))
     workers = ("--workers", str(preset.workers))
-    agent = ("{out}/policy", "--surrogate", "{out}/surrogate")
     stages = [
         Stage("dataset", ("generate-dataset", *common, "--episodes", str(preset.dataset_episodes), *mesh, *workers,
                           "--out", "{out}/dataset"), "dataset"),
@@ -103,10 +102,10 @@ def plan(geometry: str, preset: PipelinePreset, seed: int) -> list[Stage]:
     ]
     for protocol, surfaces in (("test", None), ("random", preset.random_surfaces), ("range", preset.range_surfaces)):
         count = ("--surfaces", str(surfaces)) if surfaces else ()
-        stages.append(Stage(f"validate-{protocol}", ("validate-policy", agent[0], *common, "--protocol", protocol,
-                                                     *count, *agent[1:], *mesh, *workers, "--out",
-                                                     "{out}/validation/cache", "--plot", "{out}/validation"),
-                            "validation"))
+        stages.append(Stage(f"validate-{protocol}", ("validate-policy", "{out}/policy", *common, "--protocol",
+                                                     protocol, *count, "--surrogate", "{out}/surrogate", *mesh,
+                                                     *workers, "--out", "{out}/validation/cache", "--plot",
+                                                     "{out}/validation"), "validation"))
     stages.append(Stage("report", ("report", *common, "--surfaces", preset.report_surfaces, "--model",
                                    "{out}/surrogate", "--agent", "{out}/policy", *mesh, *workers, "--out",
                                    "{out}/report"), "report"))
