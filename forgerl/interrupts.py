@@ -40,6 +40,18 @@ class Interrupted(KeyboardInterrupt):
         return cls(getattr(interrupt, "signal_number", signal.SIGINT), message)
 
 
+_FIRED: list[int] = []
+"""Signals received inside the active ``interrupts_raise`` block (the first one raised)."""
+
+
+def raise_if_interrupted() -> None:
+    """Raise ``Interrupted`` again when a signal arrived inside the block: for code that calls into a library
+    which turns exceptions raised in its callbacks into its own errors (CasADi makes the interrupt a
+    RuntimeError, which a solver fallback would otherwise take for a failed solve)."""
+    if _FIRED:
+        raise Interrupted(_FIRED[0])
+
+
 @contextmanager
 def interrupts_raise() -> Iterator[None]:
     """SIGINT and SIGTERM raise ``Interrupted`` for the block; the former handlers are restored after it.
@@ -51,11 +63,11 @@ def interrupts_raise() -> Iterator[None]:
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    fired: list[int] = []
+    _FIRED.clear()
 
     def handler(signal_number: int, frame: FrameType | None) -> None:
-        if not fired:
-            fired.append(signal_number)
+        if not _FIRED:
+            _FIRED.append(signal_number)
             raise Interrupted(signal_number)
 
     previous = {number: signal.getsignal(number) for number in SIGNALS}
@@ -66,3 +78,4 @@ def interrupts_raise() -> Iterator[None]:
     finally:
         for number, former in previous.items():
             signal.signal(number, former)
+        _FIRED.clear()

@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from forgerl.errors import InputError
+from forgerl.interrupts import raise_if_interrupted
 from forgerl.process import GOAL_STRESS_MPA, Geometry
 
 
@@ -268,7 +269,9 @@ class MPCProblem:
             success = bool(self._solver.stats()["success"])
             x = np.asarray(result["x"].full()).ravel()[:n]
         except RuntimeError:  # CasADi raises on NaN in the model or an IPOPT error: fall back, never crash
+            raise_if_interrupted()  # ... unless the error is a Ctrl-C / SIGTERM that CasADi converted
             return plan, False
+        raise_if_interrupted()
         if not np.all(np.isfinite(x)):
             return plan, False
         return x, success

@@ -88,6 +88,39 @@ def test_a_failing_solve_falls_back_to_the_shifted_plan(model_path):
     assert trajectory.status == "truncated"
 
 
+def test_an_interrupt_that_casadi_turns_into_an_error_still_stops_the_episode(model_path, monkeypatch):
+    # CasADi converts an exception raised in Python during a solve (the SIGTERM handler's) into a RuntimeError;
+    # the fallback must not take it for a failed solve and carry on (found: a report ignored SIGTERM).
+    import os
+    import signal
+    import time
+
+    from forgerl.interrupts import Interrupted, interrupts_raise
+    from forgerl.mpc import controller as C
+
+    controller = make_controller("mpc", {"model": model_path})
+    process = make_process(CYLINDER, "homogeneous")
+    run_episode(process, controller, base_surface(1.6, 1.1), max_steps=2)  # builds the problem
+    problem = next(iter(C._PROBLEMS.values()))
+    solver = problem._solver
+
+    def converting_solver(**kwargs):
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(1.0)
+        except KeyboardInterrupt:
+            raise RuntimeError("Error in Function::call for 'solver' [IpoptInterface]: KeyboardInterrupt") from None
+        return solver(**kwargs)
+
+    monkeypatch.setattr(problem, "_solver", converting_solver)
+    with pytest.raises(Interrupted), interrupts_raise():
+        run_episode(process, controller, base_surface(1.6, 1.1), max_steps=3)
+    # Outside an interrupted block the same RuntimeError is a failed solve: counted, not raised.
+    monkeypatch.setattr(problem, "_solver", lambda **kwargs: (_ for _ in ()).throw(RuntimeError("IPOPT failed")))
+    trajectory = run_episode(process, controller, base_surface(1.6, 1.1), max_steps=3)
+    assert trajectory.controller_figures["fallbacks"] == 3
+
+
 def test_only_privileged_controllers_see_the_surface():
     seen = []
 
