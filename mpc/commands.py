@@ -40,7 +40,6 @@ def _run(args: argparse.Namespace) -> dict[str, Any]:
         raise InputError("--controllers lists no controller")
     backend, backend_kwargs = backend_from_args(args)
     surfaces = report_surfaces(args.surfaces, args.seed)
-    args.out.mkdir(parents=True, exist_ok=True)
     run = run_report(args.out, args.geometry, controllers, surfaces, backend=backend, backend_kwargs=backend_kwargs,
                      model=args.model, agent=args.agent, workers=args.workers, progress=not args.json)
     settings = {"backend": backend, "backend_kwargs": backend_kwargs, "surfaces": args.surfaces, "seed": args.seed,

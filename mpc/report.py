@@ -1,15 +1,16 @@
 """The comparison report: every controller on the same surfaces and the same Process, one table, figures and a
 paragraph written from the numbers (``forgerl report``).
 
-Controllers (``REPORT_CONTROLLERS``): constant rate, the fixed profile, the PID on σ̂ = F/A, DDPG (when a ``ddpg``
-controller is registered), the MPC on measured signals, and the two bounds that see σ, the privileged PID and the
-privileged MPC. A controller that is not registered is a row "not available" with the reason; one that fails on a
-surface (an exception in the controller, a missing model, an FE failure) is reported on that surface, and the report
-still completes.
+Controllers (``REPORT_CONTROLLERS``): constant rate, the fixed profile, the PID on σ̂ = F/A, the trained agent
+(``ddpg``: the shipped one or ``--agent``), the MPC on measured signals, and the two bounds that see σ, the
+privileged PID and the privileged MPC. An unknown controller name is refused before any run; one that fails on a
+surface (an exception in the controller, a missing model or agent, an FE failure) is reported on that surface,
+and the report still completes.
 
 Caching: every episode's figures and series are written to ``OUT/cache/`` under a key of (geometry, controller and
-its arguments, backend and its arguments, surface seed and λ_global, SHA-256 of the surrogate file for the MPCs,
-``CACHE_VERSION``); a rerun loads what is there and runs only what is missing, and says how many it ran.
+its arguments, backend and its arguments, surface seed and λ_global, SHA-256 of the learned file it loads — the
+surrogate of the MPCs, the agent of ``ddpg`` —, ``CACHE_VERSION``); a rerun loads what is there and runs only
+what is missing, and says how many it ran.
 """
 
 from __future__ import annotations
@@ -157,14 +158,12 @@ def run_report_episode(task: ReportTask) -> dict[str, Any]:
 class ReportRun:
     """What ``run_report`` did: the records per controller, and what it ran against what it loaded.
 
-    :param records: controller → one record per surface (``run_report_episode``), or None when not available.
-    :param unavailable: controller → why it has no row.
+    :param records: controller → one record per surface (``run_report_episode``).
     :param ran: episodes run in this call.
     :param cached: episodes loaded from the cache.
     """
 
-    records: dict[str, list[dict[str, Any]] | None] = field(default_factory=dict)
-    unavailable: dict[str, str] = field(default_factory=dict)
+    records: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
     ran: int = 0
     cached: int = 0
 
@@ -172,8 +171,8 @@ class ReportRun:
 def report_tasks(
     geometry: str, controllers: Sequence[str], surfaces: Sequence[tuple[int, float]], backend: str,
     backend_kwargs: Mapping[str, Any], model: str | None, agent: str | None = None,
-) -> tuple[dict[str, list[ReportTask]], dict[str, str]]:
-    """The tasks of each available controller, and the reason of each unavailable one.
+) -> dict[str, list[ReportTask]]:
+    """The tasks of each controller (names are checked: an unknown one is an InputError naming the allowed).
 
     :param model: the MPCs' surrogate (None: the shipped one).
     :param agent: the ``ddpg`` row's agent zip or run folder (None: the shipped one).
@@ -181,18 +180,17 @@ def report_tasks(
     from forgerl.registry import CONTROLLERS
 
     tasks: dict[str, list[ReportTask]] = {}
-    unavailable: dict[str, str] = {}
     files = {"model": (model, model_hash(model, geometry)), "agent": (agent, agent_hash(agent, geometry))}
     for name in controllers:
         if name not in CONTROLLERS.names():
-            unavailable[name] = f"no {name!r} controller is registered in this installation"
-            continue
+            raise InputError(f"--controllers names {name!r}, which is not a controller; allowed: "
+                             f"{', '.join(CONTROLLERS.names())}")
         argument = ARTIFACT_ARGUMENTS.get(name)
         path, tag = files[argument] if argument else (None, "")
         kwargs = {argument: str(path)} if argument and path is not None else {}
         tasks[name] = [ReportTask(EvaluationTask(geometry, name, kwargs, backend, dict(backend_kwargs), s, x), tag)
                        for s, x in surfaces]
-    return tasks, unavailable
+    return tasks
 
 
 def run_report(
@@ -205,10 +203,10 @@ def run_report(
     from forgerl.registry import make_process
 
     make_process(geometry_by_name(geometry), backend, dict(backend_kwargs or {}))  # bad input fails before any run
-    tasks, unavailable = report_tasks(geometry, controllers, surfaces, backend, backend_kwargs or {}, model, agent)
+    tasks = report_tasks(geometry, controllers, surfaces, backend, backend_kwargs or {}, model, agent)
     cache = out / "cache"
     cache.mkdir(parents=True, exist_ok=True)
-    run = ReportRun(unavailable=unavailable)
+    run = ReportRun()
     missing = [task for rows in tasks.values() for task in rows if not (cache / task.cache_name).is_file()]
 
     def store(index: int, record: dict[str, Any]) -> None:
@@ -218,11 +216,7 @@ def run_report(
     run_tasks(run_report_episode, missing, store, workers=workers, description=f"report {geometry}",
               progress=progress)
     run.ran, run.cached = len(missing), sum(len(r) for r in tasks.values()) - len(missing)
-    for name in controllers:
-        if name in tasks:
-            run.records[name] = [json.loads((cache / t.cache_name).read_text()) for t in tasks[name]]
-        else:
-            run.records[name] = None
+    run.records = {name: [json.loads((cache / t.cache_name).read_text()) for t in rows] for name, rows in tasks.items()}
     return run
 
 
@@ -286,8 +280,7 @@ def _number(value: Any, digits: int = 1) -> str:
     return "—" if value is None or (isinstance(value, float) and not math.isfinite(value)) else f"{value:.{digits}f}"
 
 
-def markdown_table(geometry: str, rows: Sequence[dict[str, Any]], unavailable: Mapping[str, str],
-                   scales: Sequence[float]) -> str:
+def markdown_table(geometry: str, rows: Sequence[dict[str, Any]], scales: Sequence[float]) -> str:
     """The report's table (one line per controller; the paper's figure beside ours)."""
     head = " | ".join(f"λ={x:.3f}" for x in scales)
     lines = [
@@ -306,8 +299,6 @@ def markdown_table(geometry: str, rows: Sequence[dict[str, Any]], unavailable: M
             f"| {_number(row['episode_reward_mean'], 0)} | {_number(row['velocity_total_variation_mean_mm_s'], 4)} "
             f"| {_number(row['compute_per_step_ms'], 2)} | {paper.get(row['controller'], '')} |"
         )
-    for name, reason in unavailable.items():
-        lines.append(f"| {name} | not available: {reason} |" + " |" * (len(scales) + 8))
     return "\n".join(lines)
 
 
@@ -357,11 +348,10 @@ def plot_report(geometry: str, run: ReportRun, surfaces: Sequence[tuple[int, flo
 
     scales = [x for _, x in surfaces]
     median = int(np.argsort(scales)[len(scales) // 2])
-    available = {k: v for k, v in run.records.items() if v is not None}
     histories, (axis_s, axis_v) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
     timing, axis_t = plt.subplots(figsize=(7, 4))
     stress, axis_100 = plt.subplots(figsize=(7, 4))
-    for name, records in available.items():
+    for name, records in run.records.items():
         style = "--" if any(r.get("privileged") for r in records) else "-"
         record = records[median]
         if record.get("series"):
@@ -394,7 +384,7 @@ def plot_report(geometry: str, run: ReportRun, surfaces: Sequence[tuple[int, flo
 def write_report(out: Path, geometry: str, run: ReportRun, surfaces: Sequence[tuple[int, float]],
                  settings: Mapping[str, Any]) -> dict[str, Any]:
     """report.md, report.json and the PNGs in ``out``; returns the report's figures."""
-    rows = [controller_row(name, records) for name, records in run.records.items() if records is not None]
+    rows = [controller_row(name, records) for name, records in run.records.items()]
     scales = [x for _, x in surfaces]
     text = paragraph(rows)
     figures = plot_report(geometry, run, surfaces, out)
@@ -403,7 +393,6 @@ def write_report(out: Path, geometry: str, run: ReportRun, surfaces: Sequence[tu
         "settings": dict(settings),
         "surfaces": [{"seed": s, "global_scale": x} for s, x in surfaces],
         "rows": rows,
-        "unavailable": run.unavailable,
         "paragraph": text,
         "figures": figures,
         "episodes_run": run.ran,
@@ -416,7 +405,7 @@ def write_report(out: Path, geometry: str, run: ReportRun, surfaces: Sequence[tu
         f"{run.ran} episodes run, {run.cached} loaded from the cache. Privileged rows see σ (the MPC also the "
         "surface): bounds, not press controllers.",
         "",
-        markdown_table(geometry, rows, run.unavailable, scales),
+        markdown_table(geometry, rows, scales),
         "",
         text,
         "",

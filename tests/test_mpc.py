@@ -173,7 +173,7 @@ def test_a_limit_above_the_press_limit_is_refused(model_path):
 
 def _report(out, model, *extra):
     return run_cli("report", "--geometry", "cylinder", "--backend", "homogeneous", "--surfaces", "2",
-                   "--controllers", "constant-rate,pid,mpc,ddpg-nonexistent", "--model", model, "--out", str(out),
+                   "--controllers", "constant-rate,pid,mpc", "--model", model, "--out", str(out),
                    *extra, "--json")
 
 
@@ -184,7 +184,6 @@ def test_report_caches_and_reruns_only_what_is_missing(tmp_path, model_path):
     assert first.returncode == 0, first.stderr
     report = json.loads(first.stdout)
     assert (report["episodes_run"], report["episodes_cached"]) == (6, 0)
-    assert "ddpg-nonexistent" in report["unavailable"]
     rows = {r["controller"]: r for r in report["rows"]}
     assert rows["mpc"]["share_within_2_mpa"] >= 0.95
     assert rows["constant-rate"]["processing_time_mean_s"] == pytest.approx(615.39, abs=0.01)
@@ -215,6 +214,13 @@ def test_report_completes_when_a_controller_fails(tmp_path):
     assert "controller_failed" in (tmp_path / "report.md").read_text()
 
 
+def test_report_unknown_controller_is_one_line_before_any_run(tmp_path):
+    result = run_cli("report", "--geometry", "cylinder", "--backend", "homogeneous", "--controllers", "pid,mcp",
+                     "--out", str(tmp_path / "r"), "--json")
+    assert_usage_error(result, "'mcp'", "allowed:")
+    assert not (tmp_path / "r").exists()
+
+
 def test_report_bad_surfaces_is_one_line():
     assert_usage_error(run_cli("report", "--geometry", "cylinder", "--surfaces", "-3", "--out", "unused", "--json"),
                        "--surfaces")
@@ -230,11 +236,11 @@ def test_report_ddpg_key_follows_the_agent_file_not_its_path(tmp_path):
     (tmp_path / "other.zip").write_bytes(shipped + b"\0")
 
     def key(agent):
-        tasks, _ = report_tasks("cylinder", ["ddpg", "pid"], [(7, 1.1)], "homogeneous", {}, None, agent)
+        tasks = report_tasks("cylinder", ["ddpg", "pid"], [(7, 1.1)], "homogeneous", {}, None, agent)
         return tasks["ddpg"][0].key, tasks["pid"][0].key
 
     assert key(None) == key(str(tmp_path / "copy.zip"))
     assert key(str(tmp_path / "other.zip"))[0] != key(None)[0]
     assert key(str(tmp_path / "other.zip"))[1] == key(None)[1]  # rows without a learned file do not change
-    tasks, _ = report_tasks("cylinder", ["ddpg"], [(7, 1.1)], "homogeneous", {}, None, str(tmp_path / "copy.zip"))
+    tasks = report_tasks("cylinder", ["ddpg"], [(7, 1.1)], "homogeneous", {}, None, str(tmp_path / "copy.zip"))
     assert tasks["ddpg"][0].evaluation.controller_kwargs == {"agent": str(tmp_path / "copy.zip")}
