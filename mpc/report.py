@@ -255,7 +255,8 @@ def controller_row(name: str, records: Sequence[dict[str, Any]]) -> dict[str, An
         "controller": name,
         "privileged": any(bool(r.get("privileged")) for r in records),
         "statuses": [r["status"] for r in records],
-        "failures": [f"λ={r['global_scale']:.4f}: {r['reason']}" for r in records if r["status"] != "done"],
+        "failures": [f"λ={r['global_scale']:.4f}: {r['reason'] or r['status']}" for r in records
+                     if r["status"] != "done"],
         "processing_time_s": times,
         "processing_time_mean_s": _mean(times) if all(t is not None for t in times) else None,
         "share_within_2_mpa": _pooled_share(ran, "share_within_2_mpa"),
