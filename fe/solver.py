@@ -46,6 +46,11 @@ class SolverSettings:
         an out-of-balance force of 1e-5 of the die force moves the nodes by ~1e-8 mm.
     :param max_iterations: Newton iterations before an increment counts as failed.
     :param max_cutbacks: step halvings allowed within one call of ``advance`` before FESolverError.
+    :param slip_velocity_mm_s: when set, the arctan friction law's regularisation is this fixed slip
+        velocity (mm/s): the width ℓ = v_s·Δt makes arctan(slip/ℓ) = arctan(slip rate/v_s), a property of
+        the slip rate, not of the increment, so halving the step leaves the friction force unchanged.
+        None (the 2D default, kept for its figures): ℓ = ``stick_slip`` × the increment's die travel, which
+        makes friction depend on the step. The 3D model always sets it.
     """
 
     youngs_modulus_mpa: float = 134000.0
@@ -56,8 +61,12 @@ class SolverSettings:
     residual_rtol: float = 1e-5
     max_iterations: int = 16
     max_cutbacks: int = 8
+    slip_velocity_mm_s: float | None = None
 
     def __post_init__(self) -> None:
+        if self.slip_velocity_mm_s is not None and not (
+                math.isfinite(self.slip_velocity_mm_s) and self.slip_velocity_mm_s > 0.0):
+            raise InputError(f"slip velocity {self.slip_velocity_mm_s!r} mm/s must be > 0")
         if not (math.isfinite(self.friction) and self.friction >= 0.0):
             raise InputError(f"friction coefficient μ = {self.friction!r} is not allowed; it must be ≥ 0")
         if not (math.isfinite(self.youngs_modulus_mpa) and self.youngs_modulus_mpa > 0.0):
@@ -160,7 +169,37 @@ def reference_geometry(mesh: Mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
             np.ascontiguousarray(weight), size)
 
 
-class SparsePattern:
+class TripletPattern:
+    """Pattern of a global tangent assembled from per-element and per-surface-node blocks (fixed dofs as
+    identity rows/cols): the distinct (row, column) pairs in column-major (CSC) order and, per triplet, the
+    pair it adds to.
+
+    :param element_dofs: (m, k) global dofs of each element, in the order of its tangent's rows.
+    :param surface_dofs: (s, c) global dofs of each contact node, in the order of its contact block.
+    :param fixed: (n,) True for a constrained dof.
+    """
+
+    def __init__(self, element_dofs: np.ndarray, surface_dofs: np.ndarray, fixed: np.ndarray) -> None:
+        n = fixed.size
+        k, c = element_dofs.shape[1], surface_dofs.shape[1]
+        rows = np.concatenate([np.repeat(element_dofs, k, axis=1).ravel(), np.repeat(surface_dofs, c, axis=1).ravel()])
+        cols = np.concatenate([np.tile(element_dofs, (1, k)).ravel(), np.tile(surface_dofs, (1, c)).ravel()])
+        keys, self.inverse = np.unique(cols * n + rows, return_inverse=True)
+        self.n = n
+        self.rows, self.cols = keys % n, keys // n
+        self.zero = fixed[self.rows] | fixed[self.cols]
+        self.unit = np.flatnonzero(self.zero & (self.rows == self.cols))
+
+    def values(self, element_tangents: np.ndarray, contact_tangents: np.ndarray) -> np.ndarray:
+        """Assembled matrix entries, one per distinct (row, column) of the pattern, column-major."""
+        values = np.concatenate([element_tangents.ravel(), contact_tangents.ravel()])
+        data = np.bincount(self.inverse, weights=values, minlength=self.zero.size)
+        data[self.zero] = 0.0
+        data[self.unit] = 1.0
+        return data
+
+
+class SparsePattern(TripletPattern):
     """Pattern of the global tangent, its assembly and its banded LU solve (fixed dofs as identity rows/cols).
 
     Triplets: 64 per element, then 4 per surface node (the contact 2×2 blocks), in that order. The solve is
@@ -170,16 +209,10 @@ class SparsePattern:
     """
 
     def __init__(self, mesh: Mesh, fixed: np.ndarray) -> None:
-        n = 2 * mesh.n_nodes
         edofs = np.stack([2 * mesh.elements, 2 * mesh.elements + 1], axis=-1).reshape(-1, 8)
         sdofs = np.stack([2 * mesh.surface_nodes, 2 * mesh.surface_nodes + 1], axis=-1)
-        rows = np.concatenate([np.repeat(edofs, 8, axis=1).ravel(), np.repeat(sdofs, 2, axis=1).ravel()])
-        cols = np.concatenate([np.tile(edofs, (1, 8)).ravel(), np.tile(sdofs, (1, 2)).ravel()])
-        keys, self.inverse = np.unique(cols * n + rows, return_inverse=True)
-        self.n = n
-        row_u, col_u = keys % n, keys // n
-        self.zero = fixed[row_u] | fixed[col_u]
-        self.unit = np.flatnonzero(self.zero & (row_u == col_u))
+        super().__init__(edofs, sdofs, fixed)
+        n, row_u, col_u = self.n, self.rows, self.cols
         self.order = self._narrowest_ordering(row_u, col_u)
         position = np.empty(n, np.int64)
         position[self.order] = np.arange(n)
@@ -196,14 +229,6 @@ class SparsePattern:
         position[rcm] = np.arange(self.n)
         natural = np.arange(self.n)
         return rcm if np.abs(position[rows] - position[cols]).max() < np.abs(rows - cols).max() else natural
-
-    def values(self, element_tangents: np.ndarray, contact_tangents: np.ndarray) -> np.ndarray:
-        """Assembled matrix entries, one per distinct (row, column) of the pattern, column-major."""
-        values = np.concatenate([element_tangents.ravel(), contact_tangents.ravel()])
-        data = np.bincount(self.inverse, weights=values, minlength=self.zero.size)
-        data[self.zero] = 0.0
-        data[self.unit] = 1.0
-        return data
 
     def solve(self, element_tangents: np.ndarray, contact_tangents: np.ndarray, rhs: np.ndarray) -> np.ndarray | None:
         """Solution of K x = rhs by banded LU with partial pivoting; None when K is singular."""
@@ -364,10 +389,27 @@ class Solver:
         u = st.u + self._predictor_scale(dt, travel) * st.last_du
         if fixed_values is not None:
             u[self.fixed] = fixed_values
+        self._constrain(u)
+        converged, history, trial = self._newton(dt, die_z, u, self._slip_scale(dt, travel))
+        return self._commit(converged, history, trial, u, dt, travel, die_displacement, stats)
+
+    def _constrain(self, u: np.ndarray) -> None:
+        """Zero the symmetry-plane dofs of u in place."""
         u[2 * self.mesh.symmetry_x_nodes] = 0.0
         u[2 * self.mesh.symmetry_z_nodes + 1] = 0.0
-        slip_scale = self.settings.stick_slip * max(travel, 1e-9)
-        converged, history, trial = self._newton(dt, die_z, u, slip_scale)
+
+    def _slip_scale(self, dt: float, travel: float) -> float:
+        """Regularisation length (mm) of the arctan friction law for an increment of dt (s) and die travel (mm):
+        ``stick_slip`` × travel by default, or ``slip_velocity_mm_s`` × dt when that is set (independent of the
+        increment size, see ``SolverSettings``)."""
+        if self.settings.slip_velocity_mm_s is not None:
+            return self.settings.slip_velocity_mm_s * dt
+        return self.settings.stick_slip * max(travel, 1e-9)
+
+    def _commit(self, converged: bool, history: list[float], trial: tuple, u: np.ndarray, dt: float,
+                travel: float, die_displacement: float, stats: IncrementStats) -> bool:
+        """Count a Newton attempt and, when it converged, make its trial state the committed one."""
+        st = self.state
         stats.residual_histories.append(history)
         stats.iterations += len(history) - 1
         if not converged:
@@ -435,7 +477,7 @@ class Solver:
 
     def displaced_nodes(self) -> np.ndarray:
         """Current node coordinates (n, 2) in mm."""
-        return self.mesh.nodes + self.state.u.reshape(-1, 2)
+        return self.mesh.nodes + self.state.u.reshape(self.mesh.nodes.shape)
 
     def contact_extent(self) -> float:
         """Largest x (mm) of a node touching the die, 0 when none does."""

@@ -1,0 +1,204 @@
+"""The implicit solver on 3D hexahedral meshes: the 2D solver's Newton loop, line search and cut-backs
+(``forgerl.fe.solver.Solver``) around the 3D kernels (``forgerl.fe.hex_kernels``).
+
+What differs from 2D:
+
+- elements: 8-node F-bar hexahedra, 8 Gauss points; the state per Gauss point is F̄ (9), b_e (6, Voigt),
+  τ (6), ε̄p, ε̄̇p;
+- boundary conditions: u_x = 0 on x = 0, u_y = 0 on y = 0, u_z = 0 on z = 0; the die acts on every free
+  surface node (``HexMesh.surface_nodes``) by penalty contact with isotropic Coulomb friction in both
+  tangential directions (``hex_kernels.contact_forces_3d``);
+- friction regularisation: a fixed slip velocity (``SolverSettings.slip_velocity_mm_s``, required here), so
+  the friction force does not depend on the increment size;
+- penalty stiffness per node ``contact_penalty × E × h`` with h the mean element size (cube root of the mean
+  element volume): ≈ 1e3 times an element's stiffness E·h, as in 2D;
+- linear solver: SciPy's SuperLU (``splu``) on the CSC pattern, fill-reducing column ordering
+  ``SPLU_ORDERING`` (chosen by measurement, ``README``); the band storage of the 2D solver would hold the
+  3D mesh's ≈ (ny·nz)-node bandwidth densely.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import splu
+
+from forgerl.errors import InputError
+from forgerl.fe import hex_kernels
+from forgerl.fe.hex_mesh import HexMesh
+from forgerl.fe.solver import Solver, SolverSettings, SolverState, TripletPattern
+from forgerl.material.yield_table import YieldTable
+
+SPLU_ORDERING = "MMD_AT_PLUS_A"
+"""SuperLU's column ordering: minimum degree on the structure of A + Aᵀ (the tangent is structurally
+symmetric), measured faster than COLAMD on the bone meshes (``README``)."""
+
+
+def hex_reference_geometry(mesh: HexMesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per element: reference shape gradients (m, 9, 8, 3) at the 8 Gauss points and the centre, Gauss
+    weights × Jacobian (m, 8), and the element size (m,) (cube root of its volume, mm)."""
+    xi = hex_kernels.HEX_POINTS  # (9, 3)
+    nxi = hex_kernels.HEX_NODE_XI  # (8, 3)
+    lin = 1.0 + xi[:, None, :] * nxi[None, :, :]  # (9, 8, 3): 1 + ξ_k ξ_a,k
+    dshape = np.empty((9, 8, 3))
+    for k in range(3):
+        others = [j for j in range(3) if j != k]
+        dshape[..., k] = 0.125 * nxi[None, :, k] * lin[..., others[0]] * lin[..., others[1]]
+    coords = mesh.nodes[mesh.elements]  # (m, 8, 3)
+    jac = np.einsum("qak,mai->mqik", dshape, coords)  # ∂X_i/∂ξ_k
+    det = np.linalg.det(jac)
+    if np.any(det <= 0.0):
+        raise InputError("mesh has an inverted or left-handed hexahedron")
+    dndx = np.einsum("qak,mqki->mqai", dshape, np.linalg.inv(jac))
+    weight = det[:, :8].copy()
+    return np.ascontiguousarray(dndx), np.ascontiguousarray(weight), np.cbrt(weight.sum(axis=1))
+
+
+class SuperLUPattern(TripletPattern):
+    """The global tangent's CSC pattern (24 × 24 per element, 3 × 3 per contact node) and its sparse LU solve."""
+
+    def __init__(self, mesh: HexMesh, fixed: np.ndarray) -> None:
+        edofs = (3 * mesh.elements[:, :, None] + np.arange(3)).reshape(-1, 24)
+        sdofs = 3 * mesh.surface_nodes[:, None] + np.arange(3)
+        super().__init__(edofs, sdofs, fixed)
+        self.indptr = np.concatenate([[0], np.cumsum(np.bincount(self.cols, minlength=self.n))]).astype(np.int32)
+        self.indices = self.rows.astype(np.int32)
+
+    def matrix(self, element_tangents: np.ndarray, contact_tangents: np.ndarray) -> sp.csc_matrix:
+        """The assembled tangent as a CSC matrix."""
+        data = self.values(element_tangents, contact_tangents)
+        return sp.csc_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
+
+    def solve(self, element_tangents: np.ndarray, contact_tangents: np.ndarray, rhs: np.ndarray) -> np.ndarray | None:
+        """Solution of K x = rhs by SuperLU; None when K is singular."""
+        try:
+            lu = splu(self.matrix(element_tangents, contact_tangents), permc_spec=SPLU_ORDERING)
+        except RuntimeError:  # "Factor is exactly singular"
+            return None
+        return lu.solve(rhs)
+
+
+class Solver3D(Solver):
+    """Quasi-static implicit solver of a hexahedral mesh, die moving down from ``top_z`` (see the module
+    docstring for what differs from ``Solver``; the arguments are the same)."""
+
+    def __init__(self, mesh: HexMesh, table: YieldTable, settings: SolverSettings, top_z: float,
+                 fixed_dofs: np.ndarray | None = None) -> None:
+        if not isinstance(mesh, HexMesh):
+            raise InputError(f"the 3D solver needs a HexMesh, not {type(mesh).__name__}")
+        if settings.slip_velocity_mm_s is None:
+            raise InputError("the 3D solver needs SolverSettings.slip_velocity_mm_s (a fixed friction "
+                             "regularisation), not the increment-proportional one of the 2D models")
+        self.mesh = mesh
+        self.settings = settings
+        self.top_z = top_z
+        self.dndx, self.weight, self.size = hex_reference_geometry(mesh)
+        fixed = np.zeros(3 * mesh.n_nodes, bool)
+        fixed[3 * mesh.symmetry_x_nodes] = True
+        fixed[3 * mesh.symmetry_y_nodes + 1] = True
+        fixed[3 * mesh.symmetry_z_nodes + 2] = True
+        if fixed_dofs is not None:
+            fixed[fixed_dofs] = True
+        self.fixed = fixed
+        self.pattern = SuperLUPattern(mesh, fixed)
+        self.element_dofs = (3 * mesh.elements[:, :, None] + np.arange(3)).ravel()
+        length = float(np.mean(self.size))
+        self.contact_stiffness = settings.contact_penalty * settings.youngs_modulus_mpa * length
+        self.force_floor = 1e-9 * settings.youngs_modulus_mpa * length * float(self.size.min())
+        m, s = mesh.n_elements, mesh.surface_nodes.size
+        self._force = np.zeros((m, 24))
+        self._tangent = np.zeros((m, 24, 24))
+        self._contact = (np.zeros(s), np.zeros((s, 2)), np.zeros((s, 3, 3)))
+        self.reset(table)
+
+    def initial_state(self) -> SolverState:
+        """The undeformed, stress-free state at t = 0."""
+        m, s = self.mesh.n_elements, self.mesh.surface_nodes.size
+        fbar = np.zeros((m, 8, 9))
+        fbar[..., [0, 4, 8]] = 1.0
+        be = np.zeros((m, 8, 6))
+        be[..., :3] = 1.0
+        return SolverState(
+            u=np.zeros(3 * self.mesh.n_nodes), fbar=fbar, be=be, plastic_strain=np.zeros((m, 8)),
+            plastic_rate=np.zeros((m, 8)), tau=np.zeros((m, 8, 6)), j_centre=np.ones(m),
+            contact_normal=np.zeros(s), last_du=np.zeros(3 * self.mesh.n_nodes),
+        )
+
+    def _evaluate(self, u: np.ndarray, dt: float, die_z: float, slip_scale: float):
+        """Residual (N) at u with the element and contact tangents."""
+        st, st_ = self.state, self.settings
+        m = self.mesh.n_elements
+        trial = (np.empty((m, 8, 9)), np.empty((m, 8, 6)), np.empty((m, 8, 6)), np.empty((m, 8)), np.empty(m))
+        ok = hex_kernels.hex_forces_tangents(
+            self.mesh.elements, u, (self.dndx, self.weight), (st.fbar, st.be, st.plastic_strain), dt,
+            (st_.bulk_mpa, st_.shear_mpa), self.table_args, True, self._force, self._tangent, trial,
+        )
+        normal, tangential, ctangent = self._contact
+        sn = self.mesh.surface_nodes
+        start = self.mesh.nodes[sn, :2] + st.u.reshape(-1, 3)[sn, :2]
+        hex_kernels.contact_forces_3d(self.mesh.nodes, u, sn, start, die_z, self.contact_stiffness, st_.friction,
+                                      slip_scale, normal, tangential, ctangent)
+        residual = np.bincount(self.element_dofs, weights=self._force.ravel(), minlength=u.size)
+        residual[3 * sn] -= tangential[:, 0]
+        residual[3 * sn + 1] -= tangential[:, 1]
+        residual[3 * sn + 2] += normal
+        residual[self.fixed] = 0.0
+        return ok, residual, trial
+
+    def _constrain(self, u: np.ndarray) -> None:
+        u[3 * self.mesh.symmetry_x_nodes] = 0.0
+        u[3 * self.mesh.symmetry_y_nodes + 1] = 0.0
+        u[3 * self.mesh.symmetry_z_nodes + 2] = 0.0
+
+    # -- results ----------------------------------------------------------------------------------------------
+    def die_force(self) -> float:
+        """Force on the die (N) of the model: the quarter of the die (x ≥ 0, y ≥ 0) the 1/8 model touches."""
+        return float(self.state.contact_normal.sum())
+
+    def element_stress(self) -> np.ndarray:
+        """Von Mises Cauchy stress (MPa) per element, mean over its Gauss points (σ = τ̄ / J̄)."""
+        t = self.state.tau
+        vm = np.sqrt(0.5 * ((t[..., 0] - t[..., 1]) ** 2 + (t[..., 1] - t[..., 2]) ** 2 + (t[..., 2] - t[..., 0]) ** 2)
+                     + 3.0 * (t[..., 3] ** 2 + t[..., 4] ** 2 + t[..., 5] ** 2))
+        return vm.mean(axis=1) / self.state.j_centre
+
+    def volume(self) -> float:
+        """Current volume (mm³) of the model: Σ w_q det F_q (2×2×2 Gauss is exact for a trilinear map)."""
+        ue = self.state.u.reshape(-1, 3)[self.mesh.elements]  # (m, 8, 3)
+        f = np.eye(3) + np.einsum("mai,mqaj->mqij", ue, self.dndx[:, :8])
+        return float((np.linalg.det(f) * self.weight).sum())
+
+    def contact_pressure(self) -> np.ndarray:
+        """Die pressure (MPa) per surface node: its contact force over its share of the surface it touches
+        with (a quarter of each adjacent top-face element's current plan area)."""
+        area = self.nodal_plan_area()
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(area > 0.0, self.state.contact_normal / np.maximum(area, 1e-300), 0.0)
+
+    def nodal_plan_area(self) -> np.ndarray:
+        """Per surface node: a quarter of the current plan (x, y) area of every element face through it whose
+        four nodes are all in contact (mm²); the sum is the contact area of the model."""
+        x = self.displaced_nodes()
+        sn = self.mesh.surface_nodes
+        position = np.full(self.mesh.n_nodes, -1, np.int64)
+        position[sn] = np.arange(sn.size)
+        touching = np.zeros(self.mesh.n_nodes, bool)
+        touching[sn[self.state.contact_normal > 0.0]] = True
+        area = np.zeros(sn.size)
+        for face in _HEX_FACES:
+            corners = self.mesh.elements[:, face]  # (m, 4)
+            full = touching[corners].all(axis=1)
+            if not full.any():
+                continue
+            c = corners[full]
+            p = x[c][..., :2]
+            # Shoelace in the (x, y) plane; faces seen from either side, so the absolute value.
+            plan = 0.5 * np.abs((p[:, :, 0] * np.roll(p[:, :, 1], -1, axis=1)
+                                 - np.roll(p[:, :, 0], -1, axis=1) * p[:, :, 1]).sum(axis=1))
+            np.add.at(area, position[c].ravel(), np.repeat(0.25 * plan, 4))
+        return area
+
+
+_HEX_FACES = ((0, 1, 2, 3), (4, 5, 6, 7), (0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7))
+"""The six faces of a hexahedron as node positions, each cyclic."""
+
