@@ -10,9 +10,12 @@ Full-part scaling (``force_n`` is the force of the full part on one die):
 
 - cylinder: the axisymmetric quarter integrates the full 2π ring of the upper half, so the die force of the
   model is already that of the full part;
-- bone: the plane-strain quarter gives a force per mm of depth for half the length; the full part's force is
-  2 × (quarter force per mm) × ``FESettings.bone_depth_mm``. The paper gives no depth: the default is the one
-  of the homogeneous stand-in (``forgerl.process.BONE_SECTION.depth``), so both Processes agree.
+- bone, ``model="plane-strain"`` (the default): the plane-strain quarter gives a force per mm of depth for
+  half the length; the full part's force is 2 × (quarter force per mm) × ``FESettings.bone_depth_mm``. The
+  paper gives no depth: the default is the one of the homogeneous stand-in
+  (``forgerl.process.BONE_SECTION.depth``), so both Processes agree;
+- bone, ``model="3d"``: the 1/8 hexahedral model (``forgerl.fe.hex_mesh``) is ``bone_depth_mm`` wide in the
+  full part and touches a quarter of the die (x ≥ 0, y ≥ 0), so the full part's force is 4 × its die force.
 
 Measured stress σ (SPEC §4): cylinder, the von Mises stress of the element group ``"chosen"`` (default: the
 element at the specimen centre; ``FESettings.chosen_element`` picks another); bone, the average von Mises stress
@@ -21,6 +24,7 @@ of the ``"base"`` and ``"shaft"`` groups, σ = the larger one.
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import math
 from dataclasses import dataclass, field
@@ -40,6 +44,27 @@ if TYPE_CHECKING:
 
 
 
+AXISYMMETRIC, PLANE_STRAIN, MODEL_3D = "axisymmetric", "plane-strain", "3d"
+MODELS = {"cylinder": (AXISYMMETRIC,), "bone": (PLANE_STRAIN, MODEL_3D)}
+"""The FE models of each geometry, the default first. The bone's default stays the plane-strain section: the
+shipped bone surrogate and agents were trained on it."""
+
+SLIP_VELOCITY_FRACTION = 0.01
+"""The 3D model's friction regularisation as a fixed slip velocity: this fraction of the geometry's initial
+die velocity (bone: 2.86e-4 mm/s). The 2D models' increment-proportional width, 1 % of an increment's die
+travel, is the same value at the initial velocity; unlike it, a fixed velocity does not change with the step."""
+
+
+def check_model(geometry: Geometry, model: str | None) -> str:
+    """The FE model of a geometry (None: its default); InputError naming the allowed ones otherwise."""
+    allowed = MODELS.get(geometry.name, (PLANE_STRAIN,))
+    if model is None:
+        return allowed[0]
+    if model not in allowed:
+        raise InputError(f"FE model {model!r} is not available for the {geometry.name}; allowed: {', '.join(allowed)}")
+    return model
+
+
 def _default_solver() -> SolverSettings:
     from forgerl.material.material import load_parameters
 
@@ -57,6 +82,8 @@ class FESettings:
     :param bone_depth_mm: out-of-plane depth (mm) of the bone for the full-part force.
     :param chosen_element: element id measured on the cylinder instead of the group ``"chosen"``.
     :param flow_curve: a yield table that replaces the episode surface's (``--flow-curve``).
+    :param model: the FE model (``MODELS``; None: the geometry's default): the bone's ``"plane-strain"``
+        section or its 1/8 ``"3d"`` hexahedral model, whose width (full part) is ``bone_depth_mm``.
     """
 
     mesh: str | None = None
@@ -64,22 +91,38 @@ class FESettings:
     bone_depth_mm: float = BONE_SECTION.depth
     chosen_element: int | None = None
     flow_curve: YieldTable | None = None
+    model: str | None = None
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.bone_depth_mm) and self.bone_depth_mm > 0.0):
-            raise InputError(f"bone depth {self.bone_depth_mm!r} mm must be > 0")
+        if not (isinstance(self.bone_depth_mm, (int, float)) and math.isfinite(self.bone_depth_mm)
+                and self.bone_depth_mm > 0.0):
+            raise InputError(f"bone depth (width) {self.bone_depth_mm!r} mm must be > 0")
 
 
-def mesh_size(geometry: Geometry, mesh: str | None) -> str:
-    """The mesh size ``NRxNZ`` an FE run of this geometry uses: ``mesh``, or the geometry's default."""
-    return mesh or geometry.default_mesh
+def mesh_size(geometry: Geometry, mesh: str | None, model: str | None = None) -> str:
+    """The mesh size an FE run of this geometry and model uses: ``mesh``, or the default (``NRxNZ`` of the
+    geometry record; the 3D bone's ``ALONGxWIDTHxTHROUGH`` ``forgerl.fe.hex_mesh.DEFAULT_BONE_3D_MESH``)."""
+    if mesh:
+        return mesh
+    if check_model(geometry, model) == MODEL_3D:
+        from forgerl.fe.hex_mesh import DEFAULT_BONE_3D_MESH
+
+        return DEFAULT_BONE_3D_MESH
+    return geometry.default_mesh
 
 
-def build_mesh(geometry: Geometry, mesh: str | None) -> Mesh:
-    """The geometry's mesh at this size (``NRxNZ``; None: the default), built by the geometry's builder."""
-    module, _, function = geometry.mesh_builder.partition(":")
+def build_mesh(geometry: Geometry, mesh: str | None, model: str | None = None,
+               width_mm: float = BONE_SECTION.depth) -> Mesh:
+    """The geometry's mesh at this size (None: the default), built by the geometry's builder, or the 1/8
+    hexahedral bone of ``width_mm`` for ``model="3d"``."""
     # Bounds first (forgerl.limits), whichever way the mesh came: a 100000x100000 is refused, not allocated.
-    return getattr(importlib.import_module(module), function)(check_mesh(geometry.name, mesh_size(geometry, mesh)))
+    size = check_mesh(geometry.name, mesh_size(geometry, mesh, model), check_model(geometry, model))
+    if check_model(geometry, model) == MODEL_3D:
+        from forgerl.fe.hex_mesh import bone_mesh_3d_of_size
+
+        return bone_mesh_3d_of_size(size, width_mm)  # type: ignore[return-value]
+    module, _, function = geometry.mesh_builder.partition(":")
+    return getattr(importlib.import_module(module), function)(size)
 
 
 def fe_process(
@@ -91,6 +134,8 @@ def fe_process(
     chosen_element: int | None = None,
     flow_curve: str | None = None,
     bone_depth_mm: float = BONE_SECTION.depth,
+    model: str | None = None,
+    slip_velocity_mm_s: float | None = None,
 ) -> FEProcess:
     """The FE Process of the backend registry (``forgerl.registry.BACKENDS["fe"]``), from plain arguments.
 
@@ -101,7 +146,11 @@ def fe_process(
     :param poisson: ν (None: the parameter file's).
     :param chosen_element: cylinder: the id of the element whose σ is measured (None: the centre one).
     :param flow_curve: path of a CSV flow curve (plastic strain, stress MPa) that replaces the surface.
-    :param bone_depth_mm: out-of-plane depth (mm) of the bone for the full-part force.
+    :param bone_depth_mm: out-of-plane depth (mm) of the bone for the full-part force; the 3D bone's width.
+    :param model: ``"plane-strain"`` (bone default) or ``"3d"`` for the bone; ``"axisymmetric"`` (cylinder).
+    :param slip_velocity_mm_s: friction regularisation as a fixed slip velocity (mm/s; see
+        ``SolverSettings``). None: the model's default (2D: 1 % of the increment's die travel; 3D:
+        ``SLIP_VELOCITY_FRACTION`` of the initial die velocity).
     """
     from forgerl.material.material import load_parameters
     from forgerl.material.yield_table import load_flow_curve_csv
@@ -111,10 +160,11 @@ def fe_process(
         youngs_modulus_mpa=material.youngs_modulus_mpa if youngs_modulus_mpa is None else youngs_modulus_mpa,
         poisson=material.poisson_ratio if poisson is None else poisson,
         friction=friction,
+        slip_velocity_mm_s=slip_velocity_mm_s,
     )
     table = None if flow_curve is None else load_flow_curve_csv(flow_curve)
     settings = FESettings(mesh=mesh, solver=solver, bone_depth_mm=bone_depth_mm, chosen_element=chosen_element,
-                          flow_curve=table)
+                          flow_curve=table, model=model)
     return FEProcess(geometry, settings)
 
 
@@ -138,10 +188,20 @@ class FEProcess:
     def __init__(self, geometry: Geometry, settings: FESettings | None = None) -> None:
         self.geometry = geometry
         self.settings = settings or FESettings()
-        self.mesh = build_mesh(geometry, self.settings.mesh)
+        self.model = check_model(geometry, self.settings.model)
+        self.mesh = build_mesh(geometry, self.settings.mesh, self.model, self.settings.bone_depth_mm)
         self.groups = self._stress_groups()
         placeholder = YieldTable(np.zeros(1), np.zeros(1), np.ones((1, 1)))
-        self.solver = Solver(self.mesh, placeholder, self.settings.solver, top_z=geometry.half_height_mm)
+        solver = self.settings.solver
+        if self.model == MODEL_3D:
+            from forgerl.fe.solver3d import Solver3D
+
+            if solver.slip_velocity_mm_s is None:
+                solver = dataclasses.replace(
+                    solver, slip_velocity_mm_s=SLIP_VELOCITY_FRACTION * geometry.initial_velocity_mm_s)
+            self.solver: Solver = Solver3D(self.mesh, placeholder, solver, top_z=geometry.half_height_mm)  # type: ignore[arg-type]
+        else:
+            self.solver = Solver(self.mesh, placeholder, solver, top_z=geometry.half_height_mm)
         self._velocity = geometry.initial_velocity_mm_s
         self._done = False
         self._ready = False
@@ -161,6 +221,8 @@ class FEProcess:
     @property
     def force_scale(self) -> float:
         """Full-part force (N) per unit of the model's die force."""
+        if self.model == MODEL_3D:
+            return 4.0
         return 1.0 if self.mesh.axisymmetric else 2.0 * self.settings.bone_depth_mm
 
     def reset(self, surface: FlowStressSurface | None) -> Measurement:

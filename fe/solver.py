@@ -298,9 +298,10 @@ class Solver:
         )
 
     # -- one increment -------------------------------------------------------------------------------------
-    def _evaluate(self, u: np.ndarray, dt: float, die_z: float, slip_scale: float):
+    def _evaluate(self, u: np.ndarray, dt: float, die_z: float, slip_scale: float, tangent: bool = True):
         """Residual (N) at u with the element and contact tangents (the analytic tangent costs ~1.6 force
-        evaluations, and Newton needs it at every accepted point)."""
+        evaluations, and Newton needs it at every accepted point; ``tangent`` is a hint a model may use to
+        defer it to ``_linear_solve``, the 2D one computes it always)."""
         st, st_ = self.state, self.settings
         m = self.mesh.n_elements
         trial = (np.empty((m, 4, 5)), np.empty((m, 4, 4)), np.empty((m, 4, 4)), np.empty((m, 4)), np.empty(m))
@@ -335,10 +336,14 @@ class Solver:
                 return True, history, trial
             if len(history) > self.settings.max_iterations or (len(history) > 4 and norm > history[0]):
                 return False, history, trial
-            du = self.pattern.solve(self._tangent, self._contact[2], -residual)
+            du = self._linear_solve(residual)
             if du is None or not np.all(np.isfinite(du)):
                 return False, history, trial
             ok, residual, trial = self._line_search(u, du, norm, dt, die_z, slip_scale)
+
+    def _linear_solve(self, residual: np.ndarray) -> np.ndarray | None:
+        """The Newton step: the solution of K du = −R with the tangent of the last evaluation."""
+        return self.pattern.solve(self._tangent, self._contact[2], -residual)
 
     def _line_search(self, u: np.ndarray, du: np.ndarray, norm: float, dt: float, die_z: float,
                      slip_scale: float) -> tuple:
@@ -360,7 +365,7 @@ class Solver:
         alpha = 1.0
         for _ in range(LINE_SEARCH_HALVINGS + 1):
             u[:] = start + alpha * du
-            ok, residual, trial = self._evaluate(u, dt, die_z, slip_scale)
+            ok, residual, trial = self._evaluate(u, dt, die_z, slip_scale, tangent=False)
             trial_norm = float(np.linalg.norm(residual))
             if ok and math.isfinite(trial_norm) and trial_norm <= (1.0 - ARMIJO_SLOPE * alpha) * norm:
                 break

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.linalg import splu
+from scipy.sparse.linalg import LinearOperator, gmres, splu
 
 from forgerl.errors import InputError
 from forgerl.fe import hex_kernels
@@ -31,7 +31,12 @@ from forgerl.material.yield_table import YieldTable
 
 SPLU_ORDERING = "MMD_AT_PLUS_A"
 """SuperLU's column ordering: minimum degree on the structure of A + Aᵀ (the tangent is structurally
-symmetric), measured faster than COLAMD on the bone meshes (``README``)."""
+symmetric), measured faster than COLAMD on the bone meshes (61 against 76 ms, 32x6x6)."""
+GMRES_RTOL = 1e-5
+"""Relative (true) residual ‖K x − R‖/‖R‖ a GMRES solve of a Newton step must reach (``SuperLUPattern.solve``):
+it leaves an out-of-balance force of 1e-5 of the residual, far below the Newton tolerance."""
+GMRES_ITERATIONS = 25
+"""GMRES iterations with the kept factorisation before the tangent is factorised afresh."""
 
 
 def hex_reference_geometry(mesh: HexMesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -63,19 +68,41 @@ class SuperLUPattern(TripletPattern):
         super().__init__(edofs, sdofs, fixed)
         self.indptr = np.concatenate([[0], np.cumsum(np.bincount(self.cols, minlength=self.n))]).astype(np.int32)
         self.indices = self.rows.astype(np.int32)
+        self._lu = None
 
     def matrix(self, element_tangents: np.ndarray, contact_tangents: np.ndarray) -> sp.csc_matrix:
         """The assembled tangent as a CSC matrix."""
         data = self.values(element_tangents, contact_tangents)
         return sp.csc_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
 
+    def forget(self) -> None:
+        """Drop the kept factorisation: the next ``solve`` factorises afresh."""
+        self._lu = None
+
     def solve(self, element_tangents: np.ndarray, contact_tangents: np.ndarray, rhs: np.ndarray) -> np.ndarray | None:
-        """Solution of K x = rhs by SuperLU; None when K is singular."""
+        """Solution of K x = rhs; None when K is singular.
+
+        Why not one factorisation per solve: SuperLU's factorisation of the 3D tangent takes ≈ 60 ms on the
+        default bone mesh against ≈ 2 ms for a solve with it, and the tangent changes little from one
+        increment to the next. So the last LU factors are kept and used as the preconditioner of GMRES on
+        the current tangent, to a relative residual of ``GMRES_RTOL`` (an inexact Newton step); when GMRES needs more than ``GMRES_ITERATIONS`` iterations the tangent is
+        factorised afresh (and then solved directly).
+        """
+        matrix = self.matrix(element_tangents, contact_tangents)
+        if self._lu is not None:
+            x, _ = gmres(matrix, rhs, rtol=0.01 * GMRES_RTOL, atol=0.0, restart=GMRES_ITERATIONS, maxiter=1,
+                         M=LinearOperator(matrix.shape, matvec=self._lu.solve))
+            # Judged on the true residual: GMRES's own test (on the preconditioned one) stagnates near 1e-6
+            # on these tangents (the penalty rows are 1e3 times stiffer than the elements), though the step
+            # is then accurate to ≈ 1e-7 already.
+            if np.all(np.isfinite(x)) and np.linalg.norm(matrix @ x - rhs) <= GMRES_RTOL * np.linalg.norm(rhs):
+                return x
         try:
-            lu = splu(self.matrix(element_tangents, contact_tangents), permc_spec=SPLU_ORDERING)
+            self._lu = splu(matrix, permc_spec=SPLU_ORDERING)
         except RuntimeError:  # "Factor is exactly singular"
+            self._lu = None
             return None
-        return lu.solve(rhs)
+        return self._lu.solve(rhs)
 
 
 class Solver3D(Solver):
@@ -109,6 +136,7 @@ class Solver3D(Solver):
         self._force = np.zeros((m, 24))
         self._tangent = np.zeros((m, 24, 24))
         self._contact = (np.zeros(s), np.zeros((s, 2)), np.zeros((s, 3, 3)))
+        self._pending: tuple[np.ndarray, float] | None = None
         self.reset(table)
 
     def initial_state(self) -> SolverState:
@@ -124,15 +152,42 @@ class Solver3D(Solver):
             contact_normal=np.zeros(s), last_du=np.zeros(3 * self.mesh.n_nodes),
         )
 
-    def _evaluate(self, u: np.ndarray, dt: float, die_z: float, slip_scale: float):
-        """Residual (N) at u with the element and contact tangents."""
+    @property
+    def state(self) -> SolverState:
+        return self._state
+
+    @state.setter
+    def state(self, value: SolverState) -> None:
+        # A new branch point (reset, cut-back, set_state) drops the factorisation the Newton steps reuse, so
+        # an episode's numbers depend on its own history only (``SuperLUPattern.solve``).
+        self._state = value
+        self.pattern.forget()
+
+    def _element_call(self, u: np.ndarray, dt: float, with_tangent: bool) -> tuple[bool, tuple]:
         st, st_ = self.state, self.settings
         m = self.mesh.n_elements
         trial = (np.empty((m, 8, 9)), np.empty((m, 8, 6)), np.empty((m, 8, 6)), np.empty((m, 8)), np.empty(m))
         ok = hex_kernels.hex_forces_tangents(
             self.mesh.elements, u, (self.dndx, self.weight), (st.fbar, st.be, st.plastic_strain), dt,
-            (st_.bulk_mpa, st_.shear_mpa), self.table_args, True, self._force, self._tangent, trial,
+            (st_.bulk_mpa, st_.shear_mpa), self.table_args, with_tangent, self._force, self._tangent, trial,
         )
+        return ok, trial
+
+    def _linear_solve(self, residual: np.ndarray) -> np.ndarray | None:
+        """The Newton step; the element tangents of a line-search point are computed here, only when Newton
+        goes on from it (most increments converge at the first full step, whose tangent is never needed)."""
+        if self._pending is not None:
+            u, dt = self._pending
+            self._element_call(u, dt, True)
+            self._pending = None
+        return self.pattern.solve(self._tangent, self._contact[2], -residual)
+
+    def _evaluate(self, u: np.ndarray, dt: float, die_z: float, slip_scale: float, tangent: bool = True):
+        """Residual (N) at u with the contact tangents and, with ``tangent``, the element tangents (otherwise
+        deferred to ``_linear_solve``)."""
+        st, st_ = self.state, self.settings
+        ok, trial = self._element_call(u, dt, tangent)
+        self._pending = None if tangent else (u.copy(), dt)
         normal, tangential, ctangent = self._contact
         sn = self.mesh.surface_nodes
         start = self.mesh.nodes[sn, :2] + st.u.reshape(-1, 3)[sn, :2]

@@ -84,15 +84,16 @@ def backend_from_args(
     given = {"mesh": args.mesh, **(shorthands or {})}
     kwargs = _with_shorthands(parse_arguments(args.backend_args, "--backend-arg"), given, "--backend-arg")
     BACKENDS.check(args.backend, kwargs)
-    check_mesh_flag(getattr(args, "geometry", ""), kwargs.get("mesh"))
+    model = kwargs.get("model")
+    check_mesh_flag(getattr(args, "geometry", ""), kwargs.get("mesh"), model if isinstance(model, str) else None)
     return args.backend, kwargs
 
 
-def check_mesh_flag(geometry: str, mesh: Any) -> None:
+def check_mesh_flag(geometry: str, mesh: Any, model: str | None = None) -> None:
     """Refuse a mesh out of bounds now, with the limit named, and warn (one line on stderr) about a coarse one,
     so neither waits for the first process to be built (``forgerl.limits``)."""
     if isinstance(mesh, str):
-        check_mesh(geometry, mesh)
+        check_mesh(geometry, mesh, model)
         warning = coarse_mesh_warning(mesh)
         if warning:
             print(warning, file=sys.stderr)

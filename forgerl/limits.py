@@ -85,11 +85,26 @@ def check_program_velocity(velocity_mm_s: float) -> float:
     return float(velocity_mm_s)
 
 
-def check_mesh(geometry: str, mesh: str) -> str:
-    """An FE mesh ``NRxNZ`` of a geometry in its canonical form; refused outside ``MIN_MESH`` …
-    ``MAX_MESH_DIVISIONS`` / ``MAX_MESH_ELEMENTS`` with the limit named, before anything is allocated."""
+def check_mesh(geometry: str, mesh: str, model: str | None = None) -> str:
+    """An FE mesh ``NRxNZ`` of a geometry (``ALONGxWIDTHxTHROUGH`` for the 3D bone, ``model="3d"``) in its
+    canonical form; refused outside ``MIN_MESH`` … ``MAX_MESH_DIVISIONS`` / ``MAX_MESH_ELEMENTS`` with the
+    limit named, before anything is allocated."""
     from forgerl.fe.mesh import parse_mesh_size
 
+    if model == "3d":
+        from forgerl.fe.hex_mesh import parse_mesh_size_3d
+
+        along, width, through = parse_mesh_size_3d(mesh)
+        lo = MIN_MESH.get(geometry, (1, 1))
+        if along < lo[0] or through < lo[1]:
+            raise InputError(f"3D mesh {mesh} is too coarse for the {geometry}; it needs at least "
+                             f"{lo[0]}x1x{lo[1]} elements")
+        if max(along, width, through) > MAX_MESH_DIVISIONS or along * width * through > MAX_MESH_ELEMENTS:
+            raise InputError(f"3D mesh {mesh} is too fine; at most {MAX_MESH_DIVISIONS} elements per direction "
+                             f"and {MAX_MESH_ELEMENTS} in all")
+        return f"{along}x{width}x{through}"
+    if mesh.lower().count("x") == 2:
+        raise InputError(f"mesh {mesh} has three counts (a 3D mesh); it needs the 3D model (model=3d, --model 3d)")
     first, second = parse_mesh_size(mesh)
     lo = MIN_MESH.get(geometry, (1, 1))
     if first < lo[0] or second < lo[1]:
@@ -103,22 +118,23 @@ def check_mesh(geometry: str, mesh: str) -> str:
 def coarse_mesh_warning(mesh: str) -> str | None:
     """A warning for a mesh below ``COARSE_MESH_DIVISIONS`` in a direction (so a 2x2 never runs without a
     word), None otherwise or for a mesh that does not parse (its check names that)."""
+    from forgerl.fe.hex_mesh import parse_mesh_size_3d
     from forgerl.fe.mesh import parse_mesh_size
 
     try:
-        first, second = parse_mesh_size(mesh)
+        counts: tuple[int, ...] = parse_mesh_size_3d(mesh) if mesh.lower().count("x") == 2 else parse_mesh_size(mesh)
     except InputError:
         return None
-    if min(first, second) >= COARSE_MESH_DIVISIONS:
+    if min(counts) >= COARSE_MESH_DIVISIONS:
         return None
-    return (f"warning: mesh {first}x{second} has fewer than {COARSE_MESH_DIVISIONS} elements in a direction; its "
-            "figures are far from mesh-converged")
+    return (f"warning: mesh {'x'.join(map(str, counts))} has fewer than {COARSE_MESH_DIVISIONS} elements in a "
+            "direction; its figures are far from mesh-converged")
 
 
-def normal_mesh(geometry: str, mesh: str | None) -> str:
+def normal_mesh(geometry: str, mesh: str | None, model: str | None = None) -> str:
     """The FE mesh a run of the geometry actually uses, default filled in, in canonical form, so that two
     configs that differ only in how the mesh was written (``--mesh 20x32`` or none) compare equal."""
     from forgerl.fe.process import mesh_size
     from forgerl.process import geometry_by_name
 
-    return check_mesh(geometry, mesh_size(geometry_by_name(geometry), mesh))
+    return check_mesh(geometry, mesh_size(geometry_by_name(geometry), mesh, model), model)
