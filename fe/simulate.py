@@ -20,6 +20,7 @@ import csv
 import math
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -113,6 +114,7 @@ def simulate(
     *,
     press_limit: bool = False,
     progress: bool = False,
+    on_interval: Callable[[Measurement], None] | None = None,
 ) -> Simulation:
     """Run one episode from reset to the stroke (or until it ends early) on the one episode loop.
 
@@ -121,6 +123,7 @@ def simulate(
     :param surface: the episode's flow-stress surface (None when the FE's flow curve replaces it).
     :param press_limit: clip Δv to the press limit; off by default, since the programs set v directly.
     :param progress: show a progress bar over the stroke on stderr.
+    :param on_interval: called with each interval's measurement (e.g. to write the VTK series).
     """
     geometry = process.geometry
     start = time.perf_counter()
@@ -131,6 +134,8 @@ def simulate(
         def show(m: Measurement) -> None:
             bar.update(m.displacement_mm - bar.n)
             bar.set_postfix_str(f"t={m.time_s:.0f} s, F={m.force_n:.0f} N, σ={m.element_stress_mpa:.1f} MPa")
+            if on_interval is not None:
+                on_interval(m)
 
         trajectory = run_episode(process, controller, surface, press_limit=press_limit, on_interval=show)
     return Simulation(trajectory, time.perf_counter() - start)
@@ -168,9 +173,23 @@ def plot_simulation(process: FEProcess, simulation: Simulation, directory: Path)
     state = process.solver.state
     title = f"{g.name}, d = {state.die_displacement_mm:.3f} mm, t = {state.time_s:.0f} s"
     mesh_png = directory / f"{g.name}_deformed_plastic_strain.png"
-    plot_deformed_mesh(process.mesh, process.solver.displaced_nodes(), process.solver.element_plastic_strain(),
-                       mesh_png, title=title, die_height_mm=g.half_height_mm - state.die_displacement_mm,
-                       highlight=np.concatenate(list(process.groups.values())))
+    mesh, nodes, strain = process.mesh, process.solver.displaced_nodes(), process.solver.element_plastic_strain()
+    highlight = np.concatenate(list(process.groups.values()))
+    if nodes.shape[1] == 3:
+        # The 3D model drawn by its mid-width section (y = 0): the first layer's front faces.
+        from forgerl.fe.mesh import Mesh
+
+        section = mesh.elements[:, [0, 1, 5, 4]]
+        front = np.unique(section)
+        nodes = nodes[front][:, [0, 2]]
+        renumber = np.full(mesh.n_nodes, -1, np.int64)
+        renumber[front] = np.arange(front.size)
+        layer = np.flatnonzero(np.all(renumber[section] >= 0, axis=1))
+        mesh = Mesh(nodes=nodes, elements=renumber[section[layer]], axisymmetric=False)
+        strain, highlight = strain[layer], np.flatnonzero(np.isin(layer, highlight))
+        title += " (mid-width section)"
+    plot_deformed_mesh(mesh, nodes, strain, mesh_png, title=title,
+                       die_height_mm=g.half_height_mm - state.die_displacement_mm, highlight=highlight)
     force_png = directory / f"{g.name}_force_displacement.png"
     plot_force_displacement(np.array([m.displacement_mm for m in simulation.measurements]),
                             np.array([m.force_n for m in simulation.measurements]), force_png,

@@ -489,6 +489,16 @@ class Solver:
         sn = self.mesh.surface_nodes[self.state.contact_normal > 0.0]
         return float(self.displaced_nodes()[sn, 0].max()) if sn.size else 0.0
 
+    def contact_pressure(self) -> np.ndarray:
+        """Die pressure (MPa) per surface node: its contact force over its share of the contact area (half of
+        each boundary edge both of whose nodes touch; the edge's die-plane extent as a ring when axisymmetric,
+        per mm of depth in plane strain); 0 off contact."""
+        edges = boundary_facets(self.mesh.elements, QUAD_EDGES)
+        x = self.displaced_nodes()[:, 0]
+        x0, x1 = x[edges[:, 0]], x[edges[:, 1]]
+        extent = np.pi * np.abs(x1 * x1 - x0 * x0) if self.mesh.axisymmetric else np.abs(x1 - x0)
+        return facet_pressure(self.mesh, self.state.contact_normal, edges, extent)
+
     def volume(self) -> float:
         """Current volume (mm³) of the model: full ring (axisymmetric) or area per mm depth."""
         x = self.displaced_nodes()[self.mesh.elements]
@@ -499,3 +509,29 @@ class Solver:
         # Pappus on each quad: 2π × (area × centroid radius), centroid from the shoelace formula.
         centroid_term = (xr + np.roll(xr, -1, axis=1)) * area2
         return float(2.0 * np.pi * centroid_term.sum() / 6.0)
+
+
+QUAD_EDGES = ((0, 1), (1, 2), (2, 3), (3, 0))
+"""The four edges of a quad as node positions."""
+
+
+def boundary_facets(elements: np.ndarray, facets: tuple[tuple[int, ...], ...]) -> np.ndarray:
+    """The facets (edges of quads, faces of hexahedra: node-position tuples) that belong to one element only:
+    the boundary of the mesh, as node ids (k, nodes per facet)."""
+    all_facets = np.concatenate([elements[:, list(f)] for f in facets])
+    keys = np.sort(all_facets, axis=1)
+    _, first, counts = np.unique(keys, axis=0, return_index=True, return_counts=True)
+    return all_facets[first[counts == 1]]
+
+
+def facet_pressure(mesh, contact_normal: np.ndarray, facets: np.ndarray, area: np.ndarray) -> np.ndarray:
+    """Per surface node: contact force / (its equal share of the area of the boundary facets all of whose nodes
+    touch the die); 0 where it has none."""
+    sn = mesh.surface_nodes
+    touching = np.zeros(mesh.n_nodes, bool)
+    touching[sn[contact_normal > 0.0]] = True
+    full = touching[facets].all(axis=1)
+    nodal = np.zeros(mesh.n_nodes)
+    np.add.at(nodal, facets[full].ravel(), np.repeat(area[full] / facets.shape[1], facets.shape[1]))
+    share = nodal[sn]
+    return np.divide(contact_normal, share, out=np.zeros(sn.size), where=share > 0.0)

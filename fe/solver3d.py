@@ -26,7 +26,7 @@ from scipy.sparse.linalg import LinearOperator, gmres, splu
 from forgerl.errors import InputError
 from forgerl.fe import hex_kernels
 from forgerl.fe.hex_mesh import HexMesh
-from forgerl.fe.solver import Solver, SolverSettings, SolverState, TripletPattern
+from forgerl.fe.solver import Solver, SolverSettings, SolverState, TripletPattern, facet_pressure, boundary_facets
 from forgerl.material.yield_table import YieldTable
 
 SPLU_ORDERING = "MMD_AT_PLUS_A"
@@ -137,6 +137,7 @@ class Solver3D(Solver):
         self._tangent = np.zeros((m, 24, 24))
         self._contact = (np.zeros(s), np.zeros((s, 2)), np.zeros((s, 3, 3)))
         self._pending: tuple[np.ndarray, float] | None = None
+        self._boundary_faces: np.ndarray | None = None
         self.reset(table)
 
     def initial_state(self) -> SolverState:
@@ -224,36 +225,28 @@ class Solver3D(Solver):
         return float((np.linalg.det(f) * self.weight).sum())
 
     def contact_pressure(self) -> np.ndarray:
-        """Die pressure (MPa) per surface node: its contact force over its share of the surface it touches
-        with (a quarter of each adjacent top-face element's current plan area)."""
-        area = self.nodal_plan_area()
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return np.where(area > 0.0, self.state.contact_normal / np.maximum(area, 1e-300), 0.0)
+        """Die pressure (MPa) per surface node: its contact force over its share (a quarter) of the current plan
+        (x, y) area of each boundary face all four of whose nodes touch the die; 0 off contact."""
+        faces, area = self.contact_faces()
+        return facet_pressure(self.mesh, self.state.contact_normal, faces, area)
 
-    def nodal_plan_area(self) -> np.ndarray:
-        """Per surface node: a quarter of the current plan (x, y) area of every element face through it whose
-        four nodes are all in contact (mm²); the sum is the contact area of the model."""
-        x = self.displaced_nodes()
-        sn = self.mesh.surface_nodes
-        position = np.full(self.mesh.n_nodes, -1, np.int64)
-        position[sn] = np.arange(sn.size)
+    def contact_faces(self) -> tuple[np.ndarray, np.ndarray]:
+        """The boundary faces (k, 4) and their current plan areas (k,) in mm² (shoelace in the (x, y) plane)."""
+        if self._boundary_faces is None:
+            self._boundary_faces = boundary_facets(self.mesh.elements, HEX_FACES)
+        faces = self._boundary_faces
+        p = self.displaced_nodes()[faces][..., :2]
+        area = 0.5 * np.abs((p[..., 0] * np.roll(p[..., 1], -1, axis=1) - np.roll(p[..., 0], -1, axis=1) * p[..., 1])
+                            .sum(axis=1))
+        return faces, area
+
+    def contact_area(self) -> float:
+        """Plan area (mm²) of the model's faces in contact with the die (all four nodes touching)."""
+        faces, area = self.contact_faces()
         touching = np.zeros(self.mesh.n_nodes, bool)
-        touching[sn[self.state.contact_normal > 0.0]] = True
-        area = np.zeros(sn.size)
-        for face in _HEX_FACES:
-            corners = self.mesh.elements[:, face]  # (m, 4)
-            full = touching[corners].all(axis=1)
-            if not full.any():
-                continue
-            c = corners[full]
-            p = x[c][..., :2]
-            # Shoelace in the (x, y) plane; faces seen from either side, so the absolute value.
-            plan = 0.5 * np.abs((p[:, :, 0] * np.roll(p[:, :, 1], -1, axis=1)
-                                 - np.roll(p[:, :, 0], -1, axis=1) * p[:, :, 1]).sum(axis=1))
-            np.add.at(area, position[c].ravel(), np.repeat(0.25 * plan, 4))
-        return area
+        touching[self.mesh.surface_nodes[self.state.contact_normal > 0.0]] = True
+        return float(area[touching[faces].all(axis=1)].sum())
 
 
-_HEX_FACES = ((0, 1, 2, 3), (4, 5, 6, 7), (0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7))
+HEX_FACES = ((0, 1, 2, 3), (4, 5, 6, 7), (0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7))
 """The six faces of a hexahedron as node positions, each cyclic."""
-
