@@ -1,7 +1,7 @@
 """Speed benchmark of the FE Process (``forgerl bench fe``): full episodes of the fixed profile on one core.
 
 The set-up is the paper's timing case: the fixed acceleration profile on the median surface (λ = 1.115), the
-default mesh (cylinder 20 × 32, bone 96 × 16). The process is pinned to one CPU for the measurement (the
+default mesh (cylinder 20 × 32, bone 96 × 16; the 3D bone's ``forgerl.fe.hex_mesh.DEFAULT_BONE_3D_MESH``). The process is pinned to one CPU for the measurement (the
 Numba kernels and the sparse LU are serial; pinning keeps any BLAS or OpenMP pool on that core too), and a
 few intervals run first so that loading the compiled kernels is not timed. The figures are the median and
 every episode's wall time, FE increments per second, Newton iterations per increment and cut-backs, next
@@ -29,20 +29,22 @@ GOAL_EPISODE_S = {"cylinder": 10.0, "bone": 60.0}
 """The project's goal per episode (s)."""
 
 
-def bench_fe(geometry: Geometry, mesh: str | None = None, repeats: int = 3, seed: int = 0) -> dict[str, Any]:
+def bench_fe(geometry: Geometry, mesh: str | None = None, repeats: int = 3, seed: int = 0,
+             model: str | None = None) -> dict[str, Any]:
     """Time ``repeats`` fixed-profile episodes on one core (module docstring); returns the figures.
 
     :param geometry: ``CYLINDER`` or ``BONE``.
     :param mesh: ``NRxNZ``, default the geometry's.
     :param repeats: episodes timed (≥ 1).
     :param seed: seed of the surface's roughness (λ_global is fixed at ``BENCH_SCALE``).
+    :param model: the FE model (None: the geometry's default; ``"3d"`` for the 1/8 hexahedral bone).
     """
     from forgerl.controllers import FixedProfileController
     from forgerl.episode import draw_surface, run_episode
     from forgerl.fe.process import FEProcess, FESettings, mesh_size
     from forgerl.fe.simulate import FAILED, simulate
 
-    process = FEProcess(geometry, FESettings(mesh=mesh))
+    process = FEProcess(geometry, FESettings(mesh=mesh, model=model))
     surface = draw_surface(geometry, seed, scale=BENCH_SCALE)
     with one_core() as cpu:
         # A failure here ends the first timed episode too, which reports it.
@@ -57,7 +59,8 @@ def bench_fe(geometry: Geometry, mesh: str | None = None, repeats: int = 3, seed
         "status": FAILED if failed else "done",
         "error": failed[0].error if failed else None,
         "geometry": geometry.name,
-        "mesh": mesh_size(geometry, mesh),
+        "model": process.model,
+        "mesh": mesh_size(geometry, mesh, model),
         "elements": process.mesh.n_elements,
         "global_scale": BENCH_SCALE,
         "seed": seed,

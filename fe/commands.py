@@ -51,7 +51,7 @@ def _configure_simulate(p: argparse.ArgumentParser) -> None:
                    help="rate-independent flow curve (plastic strain, stress MPa) that replaces the surface")
     p.add_argument("--model", choices=("axisymmetric", "plane-strain", "3d"),
                    help="FE model: the cylinder is axisymmetric; the bone's plane-strain section (default) or its "
-                        "1/8 3D hexahedral model (mesh ALONGxWIDTHxTHROUGH, default 32x6x6)")
+                        "1/8 3D hexahedral model (mesh ALONGxWIDTHxTHROUGH, default 24x4x4)")
     p.add_argument("--width", type=float, metavar="MM",
                    help="bone: width (depth) of the full part in mm (default 40; the 3D model's width, the 2D "
                         "section's force scale)")
@@ -121,6 +121,8 @@ def _run_simulate(args: argparse.Namespace) -> Figures:
         "poisson": None if solver is None else solver.poisson,
     }
     figures.update(simulation.figures())
+    if hasattr(process, "contact_figures"):
+        figures["final_contact"] = process.contact_figures()
     if args.csv is not None:
         save(figures, "csv", "--csv", lambda: str(write_interval_csv(simulation, args.csv)))
     if args.plot is not None:

@@ -26,8 +26,7 @@ import math
 import numpy as np
 from numba import njit
 
-from forgerl.fe.kernels import GAUSS, _plastic_multiplier, _principal_tangent
-from forgerl.material.yield_table import yield_stress
+from forgerl.fe.kernels import GAUSS, _principal_tangent, radial_return
 
 HEX_NODE_XI = np.array([
     [-1.0, -1.0, -1.0], [1.0, -1.0, -1.0], [1.0, 1.0, -1.0], [-1.0, 1.0, -1.0],
@@ -124,6 +123,17 @@ def _inverse(f: np.ndarray, out: np.ndarray) -> float:
     return det
 
 
+@njit(cache=True, inline="always")
+def _product_3x3(a: np.ndarray, b: np.ndarray, out: np.ndarray, transpose_b: bool) -> None:
+    """out = a b (or a bᵀ), all row-major 3×3 flat."""
+    for i in range(3):
+        for j in range(3):
+            acc = 0.0
+            for k in range(3):
+                acc += a[3 * i + k] * (b[3 * j + k] if transpose_b else b[3 * k + j])
+            out[3 * i + j] = acc
+
+
 @njit(cache=True)
 def hencky_return_map_3d(
     f: np.ndarray, f_n: np.ndarray, be_n: np.ndarray, ep_n: float, dt: float, moduli: tuple, flow: tuple,
@@ -142,24 +152,14 @@ def hencky_return_map_3d(
     _inverse(f_n, finv_n)
     # ΔF = F F_n^{-1}; P = ΔF b_n; trial b = P ΔF^T; Q = F_n^{-1} b_n ΔF^T (for ∂b/∂F = e_p ⊗ Q_q + …).
     dfm = work[1]
-    for i in range(3):
-        for j in range(3):
-            acc = 0.0
-            for k in range(3):
-                acc += f[3 * i + k] * finv_n[3 * k + j]
-            dfm[3 * i + j] = acc
+    _product_3x3(f, finv_n, dfm, False)
     bn = work[2]
     bn[0], bn[4], bn[8] = be_n[0], be_n[1], be_n[2]
     bn[1] = bn[3] = be_n[3]
     bn[5] = bn[7] = be_n[4]
     bn[2] = bn[6] = be_n[5]
     p = work[3]
-    for i in range(3):
-        for j in range(3):
-            acc = 0.0
-            for k in range(3):
-                acc += dfm[3 * i + k] * bn[3 * k + j]
-            p[3 * i + j] = acc
+    _product_3x3(dfm, bn, p, False)
     btr = work[4, :6]
     for c in range(6):
         i, j = VOIGT[c]
@@ -177,13 +177,7 @@ def hencky_return_map_3d(
     dev = work[7, :3]
     for i in range(3):
         dev[i] = eps[i] - vol / 3.0
-    q_trial = 2.0 * shear * math.sqrt(1.5 * (dev[0] * dev[0] + dev[1] * dev[1] + dev[2] * dev[2]))
-    sig0, _, _ = yield_stress(ep_n, flow[2], flow)
-    dgamma = 0.0
-    scale = 1.0
-    if q_trial > sig0:
-        dgamma = _plastic_multiplier(q_trial, ep_n, dt, shear, flow)
-        scale = 1.0 - 3.0 * shear * dgamma / q_trial
+    q_trial, dgamma, scale = radial_return(dev, ep_n, dt, shear, flow)
     tp = work[7, 3:6]
     bp = work[7, 6:9]
     for i in range(3):
@@ -217,19 +211,9 @@ def _tangent_3d(
     off[2] = 2.0 * shear * scale * _log_divided_difference(lam[0], lam[2])
     # Q = F_n^{-1} b_n ΔF^T, then R = Q N (row q: Q_q rotated into the eigenbasis).
     u = work[10]
-    for i in range(3):
-        for j in range(3):
-            acc = 0.0
-            for k in range(3):
-                acc += finv_n[3 * i + k] * bn[3 * k + j]
-            u[3 * i + j] = acc
+    _product_3x3(finv_n, bn, u, False)
     q = work[11]
-    for i in range(3):
-        for j in range(3):
-            acc = 0.0
-            for k in range(3):
-                acc += u[3 * i + k] * dfm[3 * j + k]
-            q[3 * i + j] = acc
+    _product_3x3(u, dfm, q, True)
     r = work[10]
     for i in range(3):
         for j in range(3):
@@ -271,13 +255,12 @@ def _hex_element(
     :param ue: nodal displacements (8, 3) mm; dndx (9, 8, 3) reference gradients at the 8 Gauss points and
         the centre; weight (8,) Gauss weight × reference Jacobian.
     :param committed: F̄ (8, 9), b_e (8, 6), ε̄p (8,) at t_n.
-    :param buffers: f (9, 9), finv (9,), g (9, 8, 3), dtau (6, 9), work (12, 9), tg (8, 3), pvec (6,).
+    :param buffers: f (9, 9), finv (9,), g (9, 8, 3), dtau (6, 9), work (12, 9), tg (8, 3), pvec (6,), J (9,).
     :param outputs: force (24,), tangent (24, 24), trial F̄ (8, 9), τ (8, 6), b_e (8, 6), Δγ (8,).
     """
     fbar_n, be_n, ep_n = committed
-    fq, finv, g, dtau, work, tg, pvec = buffers
+    fq, finv, g, dtau, work, tg, pvec, jac = buffers
     force, tangent, fbar, tau, be, dgamma = outputs
-    jac = np.empty(9)
     for q in range(9):
         for i in range(3):
             for j in range(3):
@@ -364,7 +347,7 @@ def hex_forces_tangents(
     fbar, tau, be, dgamma, j_centre = trial
     ue = np.empty((8, 3))
     buffers = (np.empty((9, 9)), np.empty(9), np.empty((9, 8, 3)), np.empty((6, 9)), np.empty((12, 9)),
-               np.empty((8, 3)), np.empty(6))
+               np.empty((8, 3)), np.empty(6), np.empty(9))
     ok = True
     for e in range(elements.shape[0]):
         for a in range(8):
@@ -374,8 +357,10 @@ def hex_forces_tangents(
             ue, dndx[e], weight[e], (fbar_n[e], be_n[e], ep_n[e]), dt, moduli, flow, with_tangent, buffers,
             (force[e], tangent[e], fbar[e], tau[e], be[e], dgamma[e]),
         )
-        if not (np.all(np.isfinite(force[e])) and j_centre[e] > 0.0):
-            ok = False
+        finite = j_centre[e] > 0.0
+        for k in range(24):
+            finite = finite and math.isfinite(force[e, k])
+        ok = ok and finite
     return ok
 
 
@@ -394,33 +379,40 @@ def contact_forces_3d(
     not on the increment size. Writes per surface node: normal f_n, tangential (2,) force on the body,
     tangent (3, 3) derivative of the residual contribution (−f_tx, −f_ty, f_n) w.r.t. (u_x, u_y, u_z).
     """
-    two_pi = 2.0 / math.pi
+    tangent[:] = 0.0
+    normal[:] = 0.0
+    tangential[:] = 0.0
     for s in range(surface.size):
         n = surface[s]
         gap = nodes[n, 2] + u[3 * n + 2] - die_z
-        tangent[s, :, :] = 0.0
-        if gap <= 0.0:
-            normal[s] = 0.0
-            tangential[s, 0] = tangential[s, 1] = 0.0
-            continue
-        fn = normal_stiffness * gap
-        wx = nodes[n, 0] + u[3 * n] - start[s, 0]
-        wy = nodes[n, 1] + u[3 * n + 1] - start[s, 1]
-        r = math.sqrt(wx * wx + wy * wy)
-        xi = r / slip_length
-        phi = two_pi * math.atan(xi)
-        dphi = two_pi / ((1.0 + xi * xi) * slip_length)
-        # φ(r)/r → (2/π)/ℓ as r → 0 (a viscous stick); series below the round-off of the arctan.
-        ratio = phi / r if xi > 1e-6 else two_pi / slip_length * (1.0 - xi * xi / 3.0)
-        ex, ey = (wx / r, wy / r) if r > 0.0 else (0.0, 0.0)
-        normal[s] = fn
-        tangential[s, 0] = -friction * fn * ratio * wx
-        tangential[s, 1] = -friction * fn * ratio * wy
-        mu_fn = friction * fn
-        tangent[s, 0, 0] = mu_fn * (dphi * ex * ex + ratio * (1.0 - ex * ex))
-        tangent[s, 0, 1] = mu_fn * (dphi - ratio) * ex * ey
-        tangent[s, 1, 0] = tangent[s, 0, 1]
-        tangent[s, 1, 1] = mu_fn * (dphi * ey * ey + ratio * (1.0 - ey * ey))
-        tangent[s, 0, 2] = friction * normal_stiffness * ratio * wx
-        tangent[s, 1, 2] = friction * normal_stiffness * ratio * wy
-        tangent[s, 2, 2] = normal_stiffness
+        if gap > 0.0:
+            _node_contact(s, gap, nodes[n, 0] + u[3 * n] - start[s, 0], nodes[n, 1] + u[3 * n + 1] - start[s, 1],
+                          normal_stiffness, friction, slip_length, normal, tangential, tangent)
+
+
+@njit(cache=True, inline="always")
+def _node_contact(
+    s: int, gap: float, wx: float, wy: float, normal_stiffness: float, friction: float, slip_length: float,
+    normal: np.ndarray, tangential: np.ndarray, tangent: np.ndarray,
+) -> None:
+    """Contact force and tangent of surface node s at penetration gap > 0 and slip (wx, wy) (``contact_forces_3d``)."""
+    two_pi = 2.0 / math.pi
+    fn = normal_stiffness * gap
+    r = math.sqrt(wx * wx + wy * wy)
+    xi = r / slip_length
+    phi = two_pi * math.atan(xi)
+    dphi = two_pi / ((1.0 + xi * xi) * slip_length)
+    # φ(r)/r → (2/π)/ℓ as r → 0 (a viscous stick); series below the round-off of the arctan.
+    ratio = phi / r if xi > 1e-6 else two_pi / slip_length * (1.0 - xi * xi / 3.0)
+    ex, ey = (wx / r, wy / r) if r > 0.0 else (0.0, 0.0)
+    normal[s] = fn
+    tangential[s, 0] = -friction * fn * ratio * wx
+    tangential[s, 1] = -friction * fn * ratio * wy
+    mu_fn = friction * fn
+    tangent[s, 0, 0] = mu_fn * (dphi * ex * ex + ratio * (1.0 - ex * ex))
+    tangent[s, 0, 1] = mu_fn * (dphi - ratio) * ex * ey
+    tangent[s, 1, 0] = tangent[s, 0, 1]
+    tangent[s, 1, 1] = mu_fn * (dphi * ey * ey + ratio * (1.0 - ey * ey))
+    tangent[s, 0, 2] = friction * normal_stiffness * ratio * wx
+    tangent[s, 1, 2] = friction * normal_stiffness * ratio * wy
+    tangent[s, 2, 2] = normal_stiffness

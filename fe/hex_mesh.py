@@ -27,50 +27,35 @@ import numpy as np
 
 from forgerl.errors import InputError
 from forgerl.fe.bone_mesh import BoneGeometry, bone_mesh
+from forgerl.fe.mesh import Mesh, structured_quads
 from forgerl.process import BONE_SECTION
 
 GROUP_DEPTH_FRACTION = 0.5
 """The σ groups of the 3D bone take the width layers whose centres lie in the inner half of the half-width:
 the part's middle, away from the free side face (whose bulge and die-edge corner depend on the mesh)."""
 
-DEFAULT_BONE_3D_MESH = "32x6x6"
+DEFAULT_BONE_3D_MESH = "24x4x4"
 """ALONG × WIDTH × THROUGH elements of the 1/8 bone: the plane-strain default coarsened to what one core
 runs in about a minute (``README``, FE section)."""
 
 
 @dataclass(frozen=True)
-class HexMesh:
-    """A 3D mesh of 8-node hexahedra (node order of ``forgerl.fe.hex_kernels.HEX_NODE_XI``).
+class HexMesh(Mesh):
+    """A 3D mesh of 8-node hexahedra (node order of ``forgerl.fe.hex_kernels.HEX_NODE_XI``): a ``Mesh`` with
+    nodes (n, 3) (x, y, z) in mm, elements (m, 8) of positive Jacobian and a third symmetry plane.
 
-    :param nodes: (n, 3) reference coordinates (x, y, z) in mm.
-    :param elements: (m, 8) node ids per element, positive Jacobian.
-    :param groups: named element-id sets (``"base"``/``"shaft"`` for the bone).
-    :param symmetry_x_nodes: node ids on x = 0 (u_x = 0); symmetry_y_nodes on y = 0 (u_y = 0);
-        symmetry_z_nodes on z = 0 (u_z = 0).
-    :param surface_nodes: node ids that may touch the top die: every node of the free surfaces (top, end
-        face, side face), so the sides that fold over as the part barrels land on the die.
+    :param symmetry_y_nodes: node ids on y = 0 (u_y = 0), besides ``symmetry_x_nodes`` (x = 0) and
+        ``symmetry_z_nodes`` (z = 0).
+    ``surface_nodes`` are every node of the free surfaces (top, end face, side face), so the sides that fold
+    over as the part barrels land on the die; ``axisymmetric`` is False.
     """
 
-    nodes: np.ndarray
-    elements: np.ndarray
-    groups: dict[str, np.ndarray] = field(default_factory=dict)
-    symmetry_x_nodes: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     symmetry_y_nodes: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
-    symmetry_z_nodes: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
-    surface_nodes: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     axisymmetric: bool = False
-
-    @property
-    def n_nodes(self) -> int:
-        return int(self.nodes.shape[0])
-
-    @property
-    def n_elements(self) -> int:
-        return int(self.elements.shape[0])
 
 
 def parse_mesh_size_3d(text: str) -> tuple[int, int, int]:
-    """Parse ``"ALONGxWIDTHxTHROUGH"`` (e.g. ``"32x6x6"``) into positive element counts."""
+    """Parse ``"ALONGxWIDTHxTHROUGH"`` (e.g. ``"24x4x4"``) into positive element counts."""
     match = re.fullmatch(r"\s*(\d{1,9})\s*[xX]\s*(\d{1,9})\s*[xX]\s*(\d{1,9})\s*", text) if isinstance(text, str) else None
     if match is None:
         raise InputError(f"3D mesh {text!r} does not parse; expected ALONGxWIDTHxTHROUGH with positive integers, "
@@ -104,8 +89,6 @@ def box_mesh(nx: int, ny: int, nz: int, lengths: tuple[float, float, float]) -> 
 
     Surface nodes: the top face and the two free side faces x = lx, y = ly. Group ``"all"``: every element.
     """
-    from forgerl.fe.mesh import structured_quads
-
     for name, count in (("nx", nx), ("ny", ny), ("nz", nz)):
         if not isinstance(count, Integral) or count < 1:
             raise InputError(f"box mesh {name} = {count!r}: must be an integer ≥ 1")
@@ -125,7 +108,7 @@ def box_mesh(nx: int, ny: int, nz: int, lengths: tuple[float, float, float]) -> 
     )
 
 
-def bone_mesh_3d(elements_along: int = 32, elements_width: int = 6, elements_through: int = 6, *,
+def bone_mesh_3d(elements_along: int = 24, elements_width: int = 4, elements_through: int = 4, *,
                  width_mm: float = BONE_SECTION.depth, settings: BoneGeometry = BoneGeometry()) -> HexMesh:
     """The 1/8 bone (module docstring): the quarter section ``bone_mesh(elements_along, elements_through)``
     extruded over the half-width ``width_mm / 2`` in ``elements_width`` layers.

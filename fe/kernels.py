@@ -65,6 +65,20 @@ def _plastic_multiplier(
 
 
 @njit(cache=True, inline="always")
+def radial_return(dev: np.ndarray, ep_n: float, dt: float, shear: float, flow: tuple) -> tuple[float, float, float]:
+    """The radial return on the trial deviatoric principal log strains dev (3,): the trial von Mises stress
+    q = 2G·√(3/2)|dev| (MPa), Δγ (0 when elastic) and the factor 1 − 3GΔγ/q on the deviator."""
+    q_trial = 2.0 * shear * math.sqrt(1.5 * (dev[0] * dev[0] + dev[1] * dev[1] + dev[2] * dev[2]))
+    sig0, _, _ = yield_stress(ep_n, flow[2], flow)
+    dgamma = 0.0
+    scale = 1.0
+    if q_trial > sig0:
+        dgamma = _plastic_multiplier(q_trial, ep_n, dt, shear, flow)
+        scale = 1.0 - 3.0 * shear * dgamma / q_trial
+    return q_trial, dgamma, scale
+
+
+@njit(cache=True, inline="always")
 def _product_2x2(
     a00: float, a01: float, a10: float, a11: float, b00: float, b01: float, b10: float, b11: float
 ) -> tuple[float, float, float, float]:
@@ -222,13 +236,7 @@ def hencky_return_map(
     vol = eps1 + eps2 + eps3
     dev = work[4, :3]
     dev[0], dev[1], dev[2] = eps1 - vol / 3.0, eps2 - vol / 3.0, eps3 - vol / 3.0
-    q_trial = 2.0 * shear * math.sqrt(1.5 * (dev[0] * dev[0] + dev[1] * dev[1] + dev[2] * dev[2]))
-    sig0, _, _ = yield_stress(ep_n, flow[2], flow)
-    dgamma = 0.0
-    scale = 1.0
-    if q_trial > sig0:
-        dgamma = _plastic_multiplier(q_trial, ep_n, dt, shear, flow)
-        scale = 1.0 - 3.0 * shear * dgamma / q_trial
+    q_trial, dgamma, scale = radial_return(dev, ep_n, dt, shear, flow)
     dev1, dev2, dev3 = dev[0] * scale, dev[1] * scale, dev[2] * scale
     pressure = bulk * vol
     tau1, tau2 = pressure + 2.0 * shear * dev1, pressure + 2.0 * shear * dev2

@@ -295,11 +295,65 @@ class FEProcess:
                 "plastic_strain": float(self.solver.element_plastic_strain()[governing].mean()),
                 "plastic_strain_rate_per_s": float(self.solver.element_plastic_rate()[governing].mean()),
                 "contact_size_mm": self.solver.contact_extent(),
+                **({"shaft_contact": self.shaft_in_contact()} if self.geometry.name == "bone" else {}),
                 "fe_increments": increments,
                 "newton_iterations": iterations,
                 "cutbacks": cutbacks,
             },
         )
+
+    def shaft_in_contact(self) -> bool:
+        """Bone: whether a node of the shaft's flat top (reference x ≤ the transition start) touches the die."""
+        from forgerl.fe.bone_mesh import BoneGeometry
+
+        nodes = self.mesh.nodes[self.mesh.surface_nodes]
+        shaft = (nodes[:, 0] <= BoneGeometry().transition_start + 1e-9) & (nodes[:, -1] > 0.0)
+        return bool(np.any(self.solver.state.contact_normal[shaft] > 0.0))
+
+    def contact_figures(self) -> dict[str, float | None]:
+        """Die contact of the current state, full part: die force (N), contact area (mm²; the model's facet
+        shares scaled like the force), mean and peak die pressure (MPa), contact length and width (mm), the
+        height between the dies (mm), the mean flow stress σ̄ (volume-weighted von Mises stress of all
+        elements, MPa) and a slab estimate of the mean die pressure from it (MPa):
+
+        - axisymmetric: σ̄ (1 + 2μr/(3h)) for the contact radius r (Schey);
+        - plane strain: (2/√3) σ̄ (h/(μa)) (exp(μa/h) − 1) for the contact length a (Coulomb friction hill
+          integrated without a sticking cap);
+        - 3D: σ̄ (1 + μa(3b − a)/(6hb)) for the contact width a ≤ length b (the rectangular slab, valid for
+          μa/h ≲ 1).
+        """
+        solver = self.solver
+        pressure = solver.contact_pressure()
+        normal = solver.state.contact_normal
+        shares = np.divide(normal, pressure, out=np.zeros_like(pressure), where=pressure > 0.0)
+        area = float(shares.sum()) * self.force_scale
+        force = solver.die_force() * self.force_scale
+        touching = self.mesh.surface_nodes[normal > 0.0]
+        x = solver.displaced_nodes()
+        height = 2.0 * (self.geometry.half_height_mm - solver.state.die_displacement_mm)
+        stress = solver.element_stress()
+        weights = solver.state.j_centre * (solver.weight.sum(axis=1))
+        flow = float(stress @ weights / weights.sum())
+        mu = solver.settings.friction
+        figures: dict[str, float | None] = {
+            "force_n": force, "contact_area_mm2": area, "mean_die_pressure_mpa": force / area if area > 0 else None,
+            "max_die_pressure_mpa": float(pressure.max()) if pressure.size else None, "height_mm": height,
+            "mean_flow_stress_mpa": flow,
+        }
+        if touching.size == 0:
+            return {**figures, "slab_mean_pressure_mpa": None}
+        length = 2.0 * float(x[touching, 0].max())
+        if self.model == MODEL_3D:
+            width = 2.0 * float(x[touching, 1].max())
+            a, b = min(length, width), max(length, width)
+            slab = flow * (1.0 + mu * a * (3.0 * b - a) / (6.0 * height * b))
+            figures["contact_width_mm"] = width
+        elif self.mesh.axisymmetric:
+            slab = flow * (1.0 + 2.0 * mu * 0.5 * length / (3.0 * height))
+        else:
+            ratio = mu * length / height
+            slab = 2.0 / math.sqrt(3.0) * flow * (math.expm1(ratio) / ratio if ratio > 0.0 else 1.0)
+        return {**figures, "contact_length_mm": length, "slab_mean_pressure_mpa": slab}
 
     def get_state(self) -> FEProcessState:
         """A deep copy of everything an episode needs to continue from here."""

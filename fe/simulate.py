@@ -42,7 +42,8 @@ DONE, FAILED = "done", "failed"
 CSV_COLUMNS = ("t_s", "d_mm", "v_mm_s", "force_n", "sigma_mpa", "plastic_strain", "plastic_strain_rate_per_s")
 """One CSV row per control interval: end time (s), die displacement (mm) and velocity (mm/s) at its end,
 die force (N, full part) and measured stress σ (MPa) averaged over it, and the measured element's (the
-governing group's on the bone) equivalent plastic strain and its rate (1/s) at its end."""
+governing group's on the bone) equivalent plastic strain and its rate (1/s) at its end. A geometry measured
+on several element groups (the bone) adds each group's average stress (MPa), ``sigma_<group>_mpa``."""
 
 
 @dataclass
@@ -104,7 +105,18 @@ class Simulation:
             "max_element_stress_mpa": max(m.element_stress_mpa for m in run) if run else None,
             "final_force_n": run[-1].force_n if run else None,
             "velocity_total_variation_mm_s": self.trajectory.velocity_total_variation_mm_s,
+            **self._shaft_contact(),
         }
+
+    def _shaft_contact(self) -> dict[str, Any]:
+        """Bone: die displacement (mm) and global strain at the end of the first interval whose state has the
+        dies on the shaft top (``FEProcess.shaft_in_contact``); None when they never reach it."""
+        if not any("shaft_contact" in m.info for m in self.intervals):
+            return {}
+        first = next((m for m in self.intervals if m.info.get("shaft_contact")), None)
+        d = None if first is None else first.displacement_mm
+        return {"shaft_contact_displacement_mm": d,
+                "shaft_contact_global_strain": None if d is None else self.geometry.global_strain(d)}
 
 
 def simulate(
@@ -145,14 +157,19 @@ def write_interval_csv(simulation: Simulation, path: Path) -> Path:
     """Write ``CSV_COLUMNS``, one row per interval, atomically (``forgerl.files.write_atomically``), so a
     reader never sees a half-written file. Returns ``path``."""
 
+    run = simulation.intervals
+    groups = list(run[0].info.get("group_stress_mpa", {})) if run else []
+    groups = groups if len(groups) > 1 else []  # σ is the one group's stress otherwise
+
     def write(tmp: Path) -> None:
         with tmp.open("w", newline="") as f:
             writer = csv.writer(f)
-            writer.writerow(CSV_COLUMNS)
-            for m in simulation.intervals:
+            writer.writerow(CSV_COLUMNS + tuple(f"sigma_{name}_mpa" for name in groups))
+            for m in run:
                 writer.writerow([m.time_s, m.displacement_mm, m.die_velocity_mm_s, m.force_n, m.element_stress_mpa,
                                  m.info.get("plastic_strain", math.nan),
-                                 m.info.get("plastic_strain_rate_per_s", math.nan)])
+                                 m.info.get("plastic_strain_rate_per_s", math.nan)]
+                                + [m.info["group_stress_mpa"][name] for name in groups])
 
     path.parent.mkdir(parents=True, exist_ok=True)
     write_atomically(path, write)

@@ -35,14 +35,17 @@ def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=positive_int, default=2, help="dataset: workers of the parallel run (2)")
     p.add_argument("--mesh", metavar="NRxNZ", help="FE mesh (default: 20x32 cylinder, 96x16 bone)")
     p.add_argument("--model", help="surrogate: a model file or train-surrogate run (default: the shipped one)")
+    p.add_argument("--fe-model", choices=("axisymmetric", "plane-strain", "3d"),
+                   help="fe: the FE model (default: the geometry's; bone 3d: the 1/8 hexahedral model, mesh "
+                        "ALONGxWIDTHxTHROUGH)")
     p.add_argument("--envs", type=positive_int, default=1024, help="surrogate: episodes in the batch (1024)")
 
 
 def _run(args: argparse.Namespace) -> Figures:
     geometry = geometry_by_name(args.geometry)
-    check_mesh_flag(geometry.name, args.mesh)
+    check_mesh_flag(geometry.name, args.mesh, args.fe_model)
     if args.target == "fe":
-        return BENCHMARKS.factory("fe")(geometry, args.mesh, args.repeats, args.seed)
+        return BENCHMARKS.factory("fe")(geometry, args.mesh, args.repeats, args.seed, model=args.fe_model)
     if args.target == "surrogate":
         return BENCHMARKS.factory("surrogate")(geometry, args.model, args.envs, repeats=args.repeats, seed=args.seed)
     from forgerl.dataset.engine import check_workers
@@ -62,7 +65,7 @@ def _summary(figures: Figures) -> str:
         single, parallel = figures["rollouts_per_hour"]
         return (f"{figures['geometry']}: {single:.0f} rollouts/h with 1 worker, {parallel:.0f} with "
                 f"{figures['workers'][1]}: ×{figures['speed_up']:.2f}")
-    return (f"{figures['geometry']} {figures['mesh']}: median {figures['wall_time_s_median']:.2f} s per episode, "
+    return (f"{figures['geometry']} {figures.get('model') or ''} {figures['mesh']}: median {figures['wall_time_s_median']:.2f} s per episode, "
             f"{figures['increments_per_s']:.0f} increments/s")
 
 

@@ -24,6 +24,7 @@ from forgerl.material.surface import FlowStressSurface, synthetic_surface
 from forgerl.material.yield_table import YieldTable, rate_independent_table
 from forgerl.fe.bone_mesh import BoneGeometry
 from forgerl.process import BONE, BONE_SECTION, CYLINDER
+from tests.test_fe_verification import assert_patch_reproduced
 
 MATERIAL = load_parameters()
 E_MPA, NU = MATERIAL.youngs_modulus_mpa, MATERIAL.poisson_ratio
@@ -38,16 +39,10 @@ def _settings(friction: float, slip_velocity_mm_s: float = 1e-4) -> SolverSettin
 
 
 def _element_state(solver: Solver3D, u: np.ndarray, dt: float, with_tangent: bool):
-    st, settings = solver.state, solver.settings
-    m = solver.mesh.n_elements
-    force, tangent = np.zeros((m, 24)), np.zeros((m, 24, 24))
-    trial = (np.empty((m, 8, 9)), np.empty((m, 8, 6)), np.empty((m, 8, 6)), np.empty((m, 8)), np.empty(m))
-    ok = hex_kernels.hex_forces_tangents(
-        solver.mesh.elements, u, (solver.dndx, solver.weight), (st.fbar, st.be, st.plastic_strain), dt,
-        (settings.bulk_mpa, settings.shear_mpa), solver.table_args, with_tangent, force, tangent, trial,
-    )
+    """Element forces (m, 24), tangents (m, 24, 24) and the trial state at u from the committed state."""
+    ok, trial = solver._element_call(u, dt, with_tangent)
     assert ok
-    return force, tangent, trial
+    return solver._force.copy(), solver._tangent.copy(), trial
 
 
 @pytest.fixture(scope="module")
@@ -97,12 +92,7 @@ def test_patch_test_reproduces_a_linear_field_on_a_distorted_mesh() -> None:
     fixed = np.flatnonzero(np.repeat(boundary, 3))
     table = rate_independent_table(np.array([0.0, 2.0]), np.array([60.0, 90.0]))
     solver = Solver3D(patch, table, _settings(0.0), top_z=100.0, fixed_dofs=fixed)
-    solver.advance(1.0, 1e-9, fixed_values=exact.ravel()[fixed])
-    np.testing.assert_allclose(solver.state.u.reshape(-1, 3), exact, rtol=0.0, atol=1e-10)
-    tau = solver.state.tau.reshape(-1, 6)
-    assert np.abs(tau - tau[0]).max() <= 1e-8 * np.abs(tau).max()
-    strain = solver.state.plastic_strain
-    assert strain.min() > 0.1 and np.ptp(strain) <= 1e-10
+    assert_patch_reproduced(solver, exact, fixed, min_strain=0.1)
 
 
 @pytest.fixture(scope="module")
@@ -138,6 +128,32 @@ def test_element_tangent_matches_central_differences(barrelled: tuple[Solver3D, 
             column = (_element_state(solver, up, dt, False)[0][e] - _element_state(solver, um, dt, False)[0][e])
             worst = max(worst, np.abs(column / (2 * h) - tangent[e, :, k]).max() / np.abs(tangent[e]).max())
     assert worst < 1.5e-8, f"analytic tangent differs from central differences by {worst:.2e} (relative)"
+
+
+def test_global_newton_matrix_with_contact_and_friction_matches_central_differences(
+        barrelled: tuple[Solver3D, np.ndarray]) -> None:
+    """The assembled Newton matrix (elements, penalty contact, isotropic arctan friction μ = 0.3) against central
+    differences of the residual, every free dof of the barrelled box at a trial point with the top nodes in
+    contact and slipping (|f_t| up to 0.54 μ f_n: inside the arctan transition). Measured 1.6e-9 relative
+    to the largest entry; tolerance about 10× that."""
+    solver, u = barrelled
+    dt = 0.5
+    travel = 0.6 * solver.state.last_travel_mm
+    die_z = solver.top_z - solver.state.die_displacement_mm - travel
+    slip = solver._slip_scale(dt, travel)
+    solver._evaluate(u, dt, die_z, slip)
+    assert np.count_nonzero(solver._contact[0]) >= 4, "the test needs nodes in contact"
+    matrix = solver.pattern.matrix(solver._tangent, solver._contact[2]).toarray()
+    worst = 0.0
+    for dof in np.flatnonzero(~solver.fixed):
+        h = 1e-7
+        up, um = u.copy(), u.copy()
+        up[dof] += h
+        um[dof] -= h
+        column = (solver._evaluate(up, dt, die_z, slip)[1] - solver._evaluate(um, dt, die_z, slip)[1]) / (2 * h)
+        free = ~solver.fixed
+        worst = max(worst, np.abs(column[free] - matrix[free, dof]).max())
+    assert worst < 2e-8 * np.abs(matrix).max(), worst / np.abs(matrix).max()
 
 
 def test_a_rigid_rotation_rotates_forces_and_stresses(barrelled: tuple[Solver3D, np.ndarray]) -> None:

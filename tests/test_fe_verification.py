@@ -140,12 +140,19 @@ def test_patch_test_reproduces_a_linear_field_on_a_distorted_mesh(axisymmetric: 
     fixed = np.flatnonzero(np.repeat(boundary, 2))
     table = rate_independent_table(np.array([0.0, 2.0]), np.array([60.0, 90.0]))
     solver = Solver(patch, table, _settings(friction=0.0), top_z=100.0, fixed_dofs=fixed)
+    assert_patch_reproduced(solver, exact, fixed, min_strain=0.15)
+
+
+def assert_patch_reproduced(solver: Solver, exact: np.ndarray, fixed: np.ndarray, min_strain: float) -> None:
+    """One increment to the displacements ``exact`` (n, dim) prescribed on the ``fixed`` dofs: the free nodes
+    reproduce them (1e-10 mm), the Kirchhoff stress is the same at every Gauss point (1e-8 relative) and the
+    plastic strain is uniform (1e-10) and above ``min_strain``."""
     solver.advance(1.0, 1e-9, fixed_values=exact.ravel()[fixed])
-    np.testing.assert_allclose(solver.state.u.reshape(-1, 2), exact, rtol=0.0, atol=1e-10)
-    tau = solver.state.tau.reshape(-1, 4)
+    np.testing.assert_allclose(solver.state.u.reshape(exact.shape), exact, rtol=0.0, atol=1e-10)
+    tau = solver.state.tau.reshape(-1, solver.state.tau.shape[-1])
     assert np.abs(tau - tau[0]).max() <= 1e-8 * np.abs(tau).max()
     strain = solver.state.plastic_strain
-    assert strain.min() > 0.15 and np.ptp(strain) <= 1e-10
+    assert strain.min() > min_strain and np.ptp(strain) <= 1e-10
 
 
 @pytest.mark.parametrize("axisymmetric", [True, False], ids=["axisymmetric", "plane-strain"])
