@@ -35,8 +35,8 @@ GROUP_DEPTH_FRACTION = 0.5
 the part's middle, away from the free side face (whose bulge and die-edge corner depend on the mesh)."""
 
 DEFAULT_BONE_3D_MESH = "24x4x4"
-"""ALONG × WIDTH × THROUGH elements of the 1/8 bone: the plane-strain default coarsened to what one core
-runs in about a minute (``README``, FE section)."""
+"""ALONG × WIDTH × THROUGH elements of the 1/8 bone (384 hexahedra): a fixed-profile episode in ≈ 30–40 s on
+one shared core; its final force is within 0.6 % of the 32x6x6 mesh's (``README``, FE section)."""
 
 
 @dataclass(frozen=True)
