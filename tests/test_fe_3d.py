@@ -78,7 +78,7 @@ def test_patch_test_reproduces_a_linear_field_on_a_distorted_mesh() -> None:
     3×3×3 patch (interior nodes moved by up to ±1/4 of an element) is reproduced exactly inside, with the
     same stress at every Gauss point.
 
-    Measured: displacement error 2e-15 mm, stress spread 4e-12 relative.
+    Measured: displacement error 1.0e-14 mm, stress spread 6e-15 relative, ε̄p = 0.215 uniform to 1e-14.
     """
     nodes_2d, quads = structured_quads(np.linspace(1.0, 3.0, 4), np.linspace(0.0, 3.0, 4))
     nodes, elements = extrude(nodes_2d, quads, np.linspace(0.5, 2.5, 4))
@@ -159,7 +159,8 @@ def test_global_newton_matrix_with_contact_and_friction_matches_central_differen
 def test_a_rigid_rotation_rotates_forces_and_stresses(barrelled: tuple[Solver3D, np.ndarray]) -> None:
     """Objectivity of the incremental update: rotating the current configuration of a plastic trial point by
     35° about an oblique axis rotates every nodal force (f' = R f) and the Kirchhoff stress (τ' = R τ Rᵀ)
-    and leaves ε̄p unchanged. Measured: force error 2e-13, stress error 1e-13 (relative to the largest)."""
+    and leaves Δγ unchanged. Measured: force error 2.0e-13, stress error 2.6e-13, Δγ 1.2e-14 (relative to the
+    largest)."""
     solver, u = barrelled
     axis = np.array([1.0, 2.0, 2.0]) / 3.0
     angle = math.radians(35.0)
