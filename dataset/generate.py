@@ -75,7 +75,8 @@ def _normalised(config: dict[str, Any]) -> dict[str, Any]:
     try:
         backend_kwargs = _with_defaults(BACKENDS, config["backend"], dict(config.get("backend_kwargs") or {}))
         if config["backend"] == "fe":
-            backend_kwargs["mesh"] = normal_mesh(config["geometry"], backend_kwargs.get("mesh"), backend_kwargs.get("model"))
+            backend_kwargs["mesh"] = normal_mesh(config["geometry"], backend_kwargs.get("mesh"),
+                                                 backend_kwargs.get("model"))
         normal = {**config, "backend_kwargs": backend_kwargs}
         if config.get("controller") is not None:
             normal["controller_kwargs"] = _with_defaults(

@@ -56,7 +56,8 @@ class HexMesh(Mesh):
 
 def parse_mesh_size_3d(text: str) -> tuple[int, int, int]:
     """Parse ``"ALONGxWIDTHxTHROUGH"`` (e.g. ``"24x4x4"``) into positive element counts."""
-    match = re.fullmatch(r"\s*(\d{1,9})\s*[xX]\s*(\d{1,9})\s*[xX]\s*(\d{1,9})\s*", text) if isinstance(text, str) else None
+    pattern = r"\s*(\d{1,9})\s*[xX]\s*(\d{1,9})\s*[xX]\s*(\d{1,9})\s*"
+    match = re.fullmatch(pattern, text) if isinstance(text, str) else None
     if match is None:
         raise InputError(f"3D mesh {text!r} does not parse; expected ALONGxWIDTHxTHROUGH with positive integers, "
                          f"e.g. {DEFAULT_BONE_3D_MESH!r}")
@@ -109,7 +110,7 @@ def box_mesh(nx: int, ny: int, nz: int, lengths: tuple[float, float, float]) -> 
 
 
 def bone_mesh_3d(elements_along: int = 24, elements_width: int = 4, elements_through: int = 4, *,
-                 width_mm: float = BONE_SECTION.depth, settings: BoneGeometry = BoneGeometry()) -> HexMesh:
+                 width_mm: float = BONE_SECTION.depth, settings: BoneGeometry | None = None) -> HexMesh:
     """The 1/8 bone (module docstring): the quarter section ``bone_mesh(elements_along, elements_through)``
     extruded over the half-width ``width_mm / 2`` in ``elements_width`` layers.
 
@@ -124,7 +125,7 @@ def bone_mesh_3d(elements_along: int = 24, elements_width: int = 4, elements_thr
     if not (isinstance(width_mm, Real) and not isinstance(width_mm, bool) and math.isfinite(width_mm)
             and width_mm > 0.0):
         raise InputError(f"bone width {width_mm!r} mm: must be a finite length > 0 mm")
-    section = bone_mesh(elements_along, elements_through, settings=settings)
+    section = bone_mesh(elements_along, elements_through, settings=settings or BoneGeometry())
     half_width = 0.5 * width_mm
     y_edges = np.linspace(0.0, half_width, elements_width + 1)
     nodes, elements = extrude(section.nodes, section.elements, y_edges)

@@ -26,7 +26,7 @@ from scipy.sparse.linalg import LinearOperator, gmres, splu
 from forgerl.errors import InputError
 from forgerl.fe import hex_kernels
 from forgerl.fe.hex_mesh import HexMesh
-from forgerl.fe.solver import Solver, SolverSettings, SolverState, TripletPattern, facet_pressure, boundary_facets
+from forgerl.fe.solver import Solver, SolverSettings, SolverState, TripletPattern, boundary_facets, facet_pressure
 from forgerl.material.yield_table import YieldTable
 
 SPLU_ORDERING = "MMD_AT_PLUS_A"
@@ -82,11 +82,14 @@ class SuperLUPattern(TripletPattern):
     def solve(self, element_tangents: np.ndarray, contact_tangents: np.ndarray, rhs: np.ndarray) -> np.ndarray | None:
         """Solution of K x = rhs; None when K is singular.
 
-        Why not one factorisation per solve: SuperLU's factorisation of the 3D tangent takes ≈ 60 ms on the
-        default bone mesh against ≈ 2 ms for a solve with it, and the tangent changes little from one
-        increment to the next. So the last LU factors are kept and used as the preconditioner of GMRES on
-        the current tangent, to a relative residual of ``GMRES_RTOL`` (an inexact Newton step); when GMRES needs more than ``GMRES_ITERATIONS`` iterations the tangent is
-        factorised afresh (and then solved directly).
+        Why not one factorisation per solve: SuperLU's factorisation of the 3D tangent takes ≈ 58 ms on the
+        32x6x6 bone mesh (4,851 dofs) against ≈ 1.9 ms for a solve with it, and the tangent changes little
+        from one increment to the next. So the last LU factors are kept and used as the preconditioner of
+        GMRES on the current tangent, to a relative residual of ``GMRES_RTOL`` (an inexact Newton step);
+        when GMRES needs more than ``GMRES_ITERATIONS`` iterations the tangent is factorised afresh (and
+        then solved directly). GMRES takes ≈ 17–20 iterations, so this pays on the larger meshes (32x6x6:
+        an episode segment 9.3 s against 15.0 s); on the default 24x4x4 (11 ms against 0.3 ms per solve)
+        it costs about what a factorisation would.
         """
         matrix = self.matrix(element_tangents, contact_tangents)
         if self._lu is not None:

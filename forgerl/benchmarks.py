@@ -65,8 +65,9 @@ def _summary(figures: Figures) -> str:
         single, parallel = figures["rollouts_per_hour"]
         return (f"{figures['geometry']}: {single:.0f} rollouts/h with 1 worker, {parallel:.0f} with "
                 f"{figures['workers'][1]}: ×{figures['speed_up']:.2f}")
-    return (f"{figures['geometry']} {figures.get('model') or ''} {figures['mesh']}: median {figures['wall_time_s_median']:.2f} s per episode, "
-            f"{figures['increments_per_s']:.0f} increments/s")
+    model = f"{figures['model']} " if figures.get("model") else ""
+    return (f"{figures['geometry']} {model}{figures['mesh']}: median {figures['wall_time_s_median']:.2f} s per "
+            f"episode, {figures['increments_per_s']:.0f} increments/s")
 
 
 COMMANDS: list[Command] = [

@@ -12,7 +12,8 @@ import pytest
 
 from forgerl.errors import InputError
 from forgerl.fe import hex_kernels
-from forgerl.fe.hex_mesh import HexMesh, box_mesh, bone_mesh_3d, extrude, parse_mesh_size_3d
+from forgerl.fe.bone_mesh import BoneGeometry
+from forgerl.fe.hex_mesh import HexMesh, bone_mesh_3d, box_mesh, extrude, parse_mesh_size_3d
 from forgerl.fe.mesh import CYLINDER_HALF_HEIGHT_MM, CYLINDER_RADIUS_MM, cylinder_mesh, structured_quads
 from forgerl.fe.process import FEProcess, FESettings, fe_process
 from forgerl.fe.solver import SolverSettings
@@ -22,7 +23,6 @@ from forgerl.limits import check_mesh
 from forgerl.material.material import load_parameters
 from forgerl.material.surface import FlowStressSurface, synthetic_surface
 from forgerl.material.yield_table import YieldTable, rate_independent_table
-from forgerl.fe.bone_mesh import BoneGeometry
 from forgerl.process import BONE, BONE_SECTION, CYLINDER
 from tests.test_fe_verification import assert_patch_reproduced
 
