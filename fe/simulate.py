@@ -20,6 +20,7 @@ import csv
 import math
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -41,7 +42,8 @@ DONE, FAILED = "done", "failed"
 CSV_COLUMNS = ("t_s", "d_mm", "v_mm_s", "force_n", "sigma_mpa", "plastic_strain", "plastic_strain_rate_per_s")
 """One CSV row per control interval: end time (s), die displacement (mm) and velocity (mm/s) at its end,
 die force (N, full part) and measured stress σ (MPa) averaged over it, and the measured element's (the
-governing group's on the bone) equivalent plastic strain and its rate (1/s) at its end."""
+governing group's on the bone) equivalent plastic strain and its rate (1/s) at its end. A geometry measured
+on several element groups (the bone) adds each group's average stress (MPa), ``sigma_<group>_mpa``."""
 
 
 @dataclass
@@ -103,7 +105,18 @@ class Simulation:
             "max_element_stress_mpa": max(m.element_stress_mpa for m in run) if run else None,
             "final_force_n": run[-1].force_n if run else None,
             "velocity_total_variation_mm_s": self.trajectory.velocity_total_variation_mm_s,
+            **self._shaft_contact(),
         }
+
+    def _shaft_contact(self) -> dict[str, Any]:
+        """Bone: die displacement (mm) and global strain at the end of the first interval whose state has the
+        dies on the shaft top (``FEProcess.shaft_in_contact``); None when they never reach it."""
+        if not any("shaft_contact" in m.info for m in self.intervals):
+            return {}
+        first = next((m for m in self.intervals if m.info.get("shaft_contact")), None)
+        d = None if first is None else first.displacement_mm
+        return {"shaft_contact_displacement_mm": d,
+                "shaft_contact_global_strain": None if d is None else self.geometry.global_strain(d)}
 
 
 def simulate(
@@ -113,6 +126,7 @@ def simulate(
     *,
     press_limit: bool = False,
     progress: bool = False,
+    on_interval: Callable[[Measurement], None] | None = None,
 ) -> Simulation:
     """Run one episode from reset to the stroke (or until it ends early) on the one episode loop.
 
@@ -121,6 +135,7 @@ def simulate(
     :param surface: the episode's flow-stress surface (None when the FE's flow curve replaces it).
     :param press_limit: clip Δv to the press limit; off by default, since the programs set v directly.
     :param progress: show a progress bar over the stroke on stderr.
+    :param on_interval: called with each interval's measurement (e.g. to write the VTK series).
     """
     geometry = process.geometry
     start = time.perf_counter()
@@ -131,6 +146,8 @@ def simulate(
         def show(m: Measurement) -> None:
             bar.update(m.displacement_mm - bar.n)
             bar.set_postfix_str(f"t={m.time_s:.0f} s, F={m.force_n:.0f} N, σ={m.element_stress_mpa:.1f} MPa")
+            if on_interval is not None:
+                on_interval(m)
 
         trajectory = run_episode(process, controller, surface, press_limit=press_limit, on_interval=show)
     return Simulation(trajectory, time.perf_counter() - start)
@@ -140,14 +157,19 @@ def write_interval_csv(simulation: Simulation, path: Path) -> Path:
     """Write ``CSV_COLUMNS``, one row per interval, atomically (``forgerl.files.write_atomically``), so a
     reader never sees a half-written file. Returns ``path``."""
 
+    run = simulation.intervals
+    groups = list(run[0].info.get("group_stress_mpa", {})) if run else []
+    groups = groups if len(groups) > 1 else []  # σ is the one group's stress otherwise
+
     def write(tmp: Path) -> None:
         with tmp.open("w", newline="") as f:
             writer = csv.writer(f)
-            writer.writerow(CSV_COLUMNS)
-            for m in simulation.intervals:
+            writer.writerow(CSV_COLUMNS + tuple(f"sigma_{name}_mpa" for name in groups))
+            for m in run:
                 writer.writerow([m.time_s, m.displacement_mm, m.die_velocity_mm_s, m.force_n, m.element_stress_mpa,
                                  m.info.get("plastic_strain", math.nan),
-                                 m.info.get("plastic_strain_rate_per_s", math.nan)])
+                                 m.info.get("plastic_strain_rate_per_s", math.nan)]
+                                + [m.info["group_stress_mpa"][name] for name in groups])
 
     path.parent.mkdir(parents=True, exist_ok=True)
     write_atomically(path, write)
@@ -168,9 +190,23 @@ def plot_simulation(process: FEProcess, simulation: Simulation, directory: Path)
     state = process.solver.state
     title = f"{g.name}, d = {state.die_displacement_mm:.3f} mm, t = {state.time_s:.0f} s"
     mesh_png = directory / f"{g.name}_deformed_plastic_strain.png"
-    plot_deformed_mesh(process.mesh, process.solver.displaced_nodes(), process.solver.element_plastic_strain(),
-                       mesh_png, title=title, die_height_mm=g.half_height_mm - state.die_displacement_mm,
-                       highlight=np.concatenate(list(process.groups.values())))
+    mesh, nodes, strain = process.mesh, process.solver.displaced_nodes(), process.solver.element_plastic_strain()
+    highlight = np.concatenate(list(process.groups.values()))
+    if nodes.shape[1] == 3:
+        # The 3D model drawn by its mid-width section (y = 0): the first layer's front faces.
+        from forgerl.fe.mesh import Mesh
+
+        section = mesh.elements[:, [0, 1, 5, 4]]
+        front = np.unique(section)
+        nodes = nodes[front][:, [0, 2]]
+        renumber = np.full(mesh.n_nodes, -1, np.int64)
+        renumber[front] = np.arange(front.size)
+        layer = np.flatnonzero(np.all(renumber[section] >= 0, axis=1))
+        mesh = Mesh(nodes=nodes, elements=renumber[section[layer]], axisymmetric=False)
+        strain, highlight = strain[layer], np.flatnonzero(np.isin(layer, highlight))
+        title += " (mid-width section)"
+    plot_deformed_mesh(mesh, nodes, strain, mesh_png, title=title,
+                       die_height_mm=g.half_height_mm - state.die_displacement_mm, highlight=highlight)
     force_png = directory / f"{g.name}_force_displacement.png"
     plot_force_displacement(np.array([m.displacement_mm for m in simulation.measurements]),
                             np.array([m.force_n for m in simulation.measurements]), force_png,
