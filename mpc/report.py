@@ -84,16 +84,21 @@ def _file_hash(data: bytes | None) -> str:
     return hashlib.sha256(data).hexdigest() if data is not None else "missing"
 
 
+def _shipped_hash(package: str, folder: str, name: str | None) -> str:
+    """SHA-256 of a file shipped inside ``package/folder`` ("missing" when there is none)."""
+    from importlib import resources
+
+    resource = resources.files(package).joinpath(folder, name or "-")
+    return _file_hash(resource.read_bytes() if resource.is_file() else None)
+
+
 def model_hash(model: str | None, geometry: str) -> str:
     """SHA-256 of the surrogate file the MPCs load (a path, a run folder, or the shipped one); "missing" when it
     cannot be found (the MPC rows then fail with the loader's reason)."""
-    from importlib import resources
-
     from forgerl.surrogate.artifact import MODEL_FILE, SHIPPED
 
     if model is None or str(model) == "shipped":
-        resource = resources.files("forgerl.surrogate").joinpath("models", SHIPPED.get(geometry, "-"))
-        return _file_hash(resource.read_bytes() if resource.is_file() else None)
+        return _shipped_hash("forgerl.surrogate", "models", SHIPPED.get(geometry))
     path = Path(model) / MODEL_FILE if Path(model).is_dir() else Path(model)
     return _file_hash(path.read_bytes() if path.is_file() else None)
 
@@ -101,13 +106,10 @@ def model_hash(model: str | None, geometry: str) -> str:
 def agent_hash(agent: str | None, geometry: str) -> str:
     """SHA-256 of the agent zip ``ddpg`` loads (a zip, a run folder, or the shipped one); "missing" when there is
     none (the row then fails with the loader's reason)."""
-    from importlib import resources
-
     from forgerl.rl.agent_file import SHIPPED, agent_path
 
     if agent is None or str(agent) == "shipped":
-        resource = resources.files("forgerl.rl").joinpath("agents", SHIPPED.get(geometry, "-"))
-        return _file_hash(resource.read_bytes() if resource.is_file() else None)
+        return _shipped_hash("forgerl.rl", "agents", SHIPPED.get(geometry))
     try:
         return _file_hash(agent_path(agent).read_bytes())
     except InputError:
