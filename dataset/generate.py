@@ -75,8 +75,11 @@ def _normalised(config: dict[str, Any]) -> dict[str, Any]:
     try:
         backend_kwargs = _with_defaults(BACKENDS, config["backend"], dict(config.get("backend_kwargs") or {}))
         if config["backend"] == "fe":
+            from forgerl.fe.process import check_model
+
+            backend_kwargs["model"] = check_model(config["geometry"], backend_kwargs.get("model"))
             backend_kwargs["mesh"] = normal_mesh(config["geometry"], backend_kwargs.get("mesh"),
-                                                 backend_kwargs.get("model"))
+                                                 backend_kwargs["model"])
         normal = {**config, "backend_kwargs": backend_kwargs}
         if config.get("controller") is not None:
             normal["controller_kwargs"] = _with_defaults(
@@ -223,7 +226,8 @@ def _prepare_folder(out: Path, config: DatasetConfig, force: bool) -> dict[str, 
     Refuses (nothing touched) a folder that holds a dataset of another config or other files, unless
     ``force``; ``force`` then deletes this code's own files only (shards, manifest), never anything else.
     """
-    fresh = {"schema_version": storage.SCHEMA_VERSION, "config": config.to_json(), "shards": {}}
+    # Stored with its defaults filled in, so the manifest names the FE model and mesh the rows came from.
+    fresh = {"schema_version": storage.SCHEMA_VERSION, "config": _normalised(config.to_json()), "shards": {}}
     if not out.exists():
         out.mkdir(parents=True)
         return fresh
@@ -235,7 +239,7 @@ def _prepare_folder(out: Path, config: DatasetConfig, force: bool) -> dict[str, 
         if not force:
             raise
         manifest = None
-    stored, wanted = _normalised(manifest["config"]) if manifest is not None else None, _normalised(fresh["config"])
+    stored, wanted = _normalised(manifest["config"]) if manifest is not None else None, fresh["config"]
     if manifest is not None and stored == wanted:
         return manifest
     if not force:

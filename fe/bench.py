@@ -1,7 +1,8 @@
 """Speed benchmark of the FE Process (``forgerl bench fe``): full episodes of the fixed profile on one core.
 
 The set-up is the paper's timing case: the fixed acceleration profile on the median surface (λ = 1.115), the
-default mesh (cylinder 20 × 32, bone 96 × 16; the 3D bone's ``forgerl.fe.hex_mesh.DEFAULT_BONE_3D_MESH``).
+default mesh (cylinder 20 × 32; the 3D bone's ``forgerl.fe.hex_mesh.DEFAULT_BONE_3D_MESH``; the plane-strain
+bone section 96 × 16).
 The process is pinned to one CPU for the measurement (the
 Numba kernels and the sparse LU are serial; pinning keeps any BLAS or OpenMP pool on that core too), and a
 few intervals run first so that loading the compiled kernels is not timed. The figures are the median and

@@ -50,8 +50,8 @@ def _configure_simulate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--flow-curve", metavar="CSV",
                    help="rate-independent flow curve (plastic strain, stress MPa) that replaces the surface")
     p.add_argument("--model", choices=("axisymmetric", "plane-strain", "3d"),
-                   help="FE model: the cylinder is axisymmetric; the bone's plane-strain section (default) or its "
-                        "1/8 3D hexahedral model (mesh ALONGxWIDTHxTHROUGH, default 24x4x4)")
+                   help="FE model: the cylinder is axisymmetric; the bone's 1/8 3D hexahedral model (default; mesh "
+                        "ALONGxWIDTHxTHROUGH, default 24x4x4) or its plane-strain section (mesh 96x16)")
     p.add_argument("--width", type=float, metavar="MM",
                    help="bone: width (depth) of the full part in mm (default 40; the 3D model's width, the 2D "
                         "section's force scale)")

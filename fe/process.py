@@ -10,12 +10,14 @@ Full-part scaling (``force_n`` is the force of the full part on one die):
 
 - cylinder: the axisymmetric quarter integrates the full 2π ring of the upper half, so the die force of the
   model is already that of the full part;
-- bone, ``model="plane-strain"`` (the default): the plane-strain quarter gives a force per mm of depth for
-  half the length; the full part's force is 2 × (quarter force per mm) × ``FESettings.bone_depth_mm``. The
+- bone, ``model="3d"`` (the default): the 1/8 hexahedral model (``forgerl.fe.hex_mesh``) is
+  ``bone_depth_mm`` wide in the full part and touches a quarter of the die (x ≥ 0, y ≥ 0), so the full part's
+  force is 4 × its die force;
+- bone, ``model="plane-strain"`` (kept for comparison): the plane-strain quarter gives a force per mm of depth
+  for half the length; the full part's force is 2 × (quarter force per mm) × ``FESettings.bone_depth_mm``. The
   paper gives no depth: the default is the one of the homogeneous stand-in
-  (``forgerl.process.BONE_SECTION.depth``), so both Processes agree;
-- bone, ``model="3d"``: the 1/8 hexahedral model (``forgerl.fe.hex_mesh``) is ``bone_depth_mm`` wide in the
-  full part and touches a quarter of the die (x ≥ 0, y ≥ 0), so the full part's force is 4 × its die force.
+  (``forgerl.process.BONE_SECTION.depth``), so both Processes agree. With no spread in width its force is
+  ≈ 10× the 3D part's (``forgerl.process.BONE``), so observations of it leave the scale the agents know.
 
 Measured stress σ (SPEC §4): cylinder, the von Mises stress of the element group ``"chosen"`` (default: the
 element at the specimen centre; ``FESettings.chosen_element`` picks another); bone, the average von Mises stress
@@ -45,9 +47,9 @@ if TYPE_CHECKING:
 
 
 AXISYMMETRIC, PLANE_STRAIN, MODEL_3D = "axisymmetric", "plane-strain", "3d"
-MODELS = {"cylinder": (AXISYMMETRIC,), "bone": (PLANE_STRAIN, MODEL_3D)}
-"""The FE models of each geometry, the default first. The bone's default stays the plane-strain section: the
-shipped bone surrogate and agents were trained on it."""
+MODELS = {"cylinder": (AXISYMMETRIC,), "bone": (MODEL_3D, PLANE_STRAIN)}
+"""The FE models of each geometry, the default first. The bone's default is the 1/8 3D model, whose force is
+the one a press with a part of finite width measures; the plane-strain section stays for comparison."""
 
 SLIP_VELOCITY_FRACTION = 0.01
 """The 3D model's friction regularisation as a fixed slip velocity: this fraction of the geometry's initial
@@ -55,13 +57,15 @@ die velocity (bone: 2.86e-4 mm/s). The 2D models' increment-proportional width, 
 travel, is the same value at the initial velocity; unlike it, a fixed velocity does not change with the step."""
 
 
-def check_model(geometry: Geometry, model: str | None) -> str:
-    """The FE model of a geometry (None: its default); InputError naming the allowed ones otherwise."""
-    allowed = MODELS.get(geometry.name, (PLANE_STRAIN,))
+def check_model(geometry: Geometry | str, model: str | None) -> str:
+    """The FE model of a geometry (record or name; None: its default); InputError naming the allowed ones
+    otherwise."""
+    name = geometry if isinstance(geometry, str) else geometry.name
+    allowed = MODELS.get(name, (PLANE_STRAIN,))
     if model is None:
         return allowed[0]
     if model not in allowed:
-        raise InputError(f"FE model {model!r} is not available for the {geometry.name}; allowed: {', '.join(allowed)}")
+        raise InputError(f"FE model {model!r} is not available for the {name}; allowed: {', '.join(allowed)}")
     return model
 
 
@@ -76,14 +80,15 @@ def _default_solver() -> SolverSettings:
 class FESettings:
     """Settings of the FE Process.
 
-    :param mesh: ``"NRxNZ"``; cylinder: radial × axial (default 20x32); bone: along × through (default 96x16).
+    :param mesh: cylinder: ``"NRxNZ"``, radial × axial (default 20x32); 3D bone: ``"ALONGxWIDTHxTHROUGH"``
+        (default 24x4x4); plane-strain bone: along × through (default 96x16).
         ``None`` takes the geometry's default.
     :param solver: material constants (E, ν from the parameter file), friction μ and numerics.
     :param bone_depth_mm: out-of-plane depth (mm) of the bone for the full-part force.
     :param chosen_element: element id measured on the cylinder instead of the group ``"chosen"``.
     :param flow_curve: a yield table that replaces the episode surface's (``--flow-curve``).
-    :param model: the FE model (``MODELS``; None: the geometry's default): the bone's ``"plane-strain"``
-        section or its 1/8 ``"3d"`` hexahedral model, whose width (full part) is ``bone_depth_mm``.
+    :param model: the FE model (``MODELS``; None: the geometry's default): the bone's 1/8 ``"3d"``
+        hexahedral model or its ``"plane-strain"`` section, whose width (full part) is ``bone_depth_mm``.
     """
 
     mesh: str | None = None
@@ -147,7 +152,7 @@ def fe_process(
     :param chosen_element: cylinder: the id of the element whose σ is measured (None: the centre one).
     :param flow_curve: path of a CSV flow curve (plastic strain, stress MPa) that replaces the surface.
     :param bone_depth_mm: out-of-plane depth (mm) of the bone for the full-part force; the 3D bone's width.
-    :param model: ``"plane-strain"`` (bone default) or ``"3d"`` for the bone; ``"axisymmetric"`` (cylinder).
+    :param model: ``"3d"`` (bone default) or ``"plane-strain"`` for the bone; ``"axisymmetric"`` (cylinder).
     :param slip_velocity_mm_s: friction regularisation as a fixed slip velocity (mm/s; see
         ``SolverSettings``). None: the model's default (2D: 1 % of the increment's die travel; 3D:
         ``SLIP_VELOCITY_FRACTION`` of the initial die velocity).

@@ -33,7 +33,8 @@ def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", type=int_option(1, MAX_EPISODES), default=12,
                    help=f"dataset: rollouts per run, 1 … {MAX_EPISODES} (12)")
     p.add_argument("--workers", type=positive_int, default=2, help="dataset: workers of the parallel run (2)")
-    p.add_argument("--mesh", metavar="NRxNZ", help="FE mesh (default: 20x32 cylinder, 96x16 bone)")
+    p.add_argument("--mesh", metavar="NRxNZ", help="FE mesh (default: 20x32 cylinder, 24x4x4 bone; the bone's "
+                        "plane-strain section 96x16)")
     p.add_argument("--model", help="surrogate: a model file or train-surrogate run (default: the shipped one)")
     p.add_argument("--fe-model", choices=("axisymmetric", "plane-strain", "3d"),
                    help="fe: the FE model (default: the geometry's; bone 3d: the 1/8 hexahedral model, mesh "

@@ -57,7 +57,8 @@ def add_backend_arguments(p: argparse.ArgumentParser, default: str = "fe") -> No
     p.add_argument("--backend", default=default, help=f"one of: {', '.join(BACKENDS.names())} (default {default})")
     p.add_argument("--backend-arg", action="append", metavar="KEY=VALUE", dest="backend_args",
                    help="keyword argument of the backend's factory (repeatable), e.g. friction=0.2, stress_factor=1.1")
-    p.add_argument("--mesh", metavar="NRxNZ", help="FE mesh (default: 20x32 cylinder, 96x16 bone)")
+    p.add_argument("--mesh", metavar="NRxNZ", help="FE mesh (default: 20x32 cylinder, 24x4x4 bone; the bone's "
+                        "plane-strain section 96x16)")
 
 
 def _with_shorthands(kwargs: dict[str, Any], shorthands: Mapping[str, Any], flag: str) -> dict[str, Any]:

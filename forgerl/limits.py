@@ -86,14 +86,19 @@ def check_program_velocity(velocity_mm_s: float) -> float:
 
 
 def check_mesh(geometry: str, mesh: str, model: str | None = None) -> str:
-    """An FE mesh ``NRxNZ`` of a geometry (``ALONGxWIDTHxTHROUGH`` for the 3D bone, ``model="3d"``) in its
+    """An FE mesh ``NRxNZ`` of a geometry (``ALONGxWIDTHxTHROUGH`` for the 3D bone, its default model) in its
     canonical form; refused outside ``MIN_MESH`` … ``MAX_MESH_DIVISIONS`` / ``MAX_MESH_ELEMENTS`` with the
     limit named, before anything is allocated."""
     from forgerl.fe.mesh import parse_mesh_size
+    from forgerl.fe.process import MODEL_3D, check_model
 
-    if model == "3d":
-        from forgerl.fe.hex_mesh import parse_mesh_size_3d
+    if check_model(geometry, model) == MODEL_3D:
+        from forgerl.fe.hex_mesh import DEFAULT_BONE_3D_MESH, parse_mesh_size_3d
 
+        if isinstance(mesh, str) and mesh.lower().count("x") == 1:
+            raise InputError(f"mesh {mesh} has two counts (a 2D mesh), but the {geometry}'s FE model is 3D (mesh "
+                             f"ALONGxWIDTHxTHROUGH, e.g. {DEFAULT_BONE_3D_MESH}); the plane-strain section takes "
+                             "model=plane-strain (--model plane-strain)")
         along, width, through = parse_mesh_size_3d(mesh)
         lo = MIN_MESH.get(geometry, (1, 1))
         if along < lo[0] or through < lo[1]:
@@ -104,7 +109,7 @@ def check_mesh(geometry: str, mesh: str, model: str | None = None) -> str:
                              f"and {MAX_MESH_ELEMENTS} in all")
         return f"{along}x{width}x{through}"
     if mesh.lower().count("x") == 2:
-        raise InputError(f"mesh {mesh} has three counts (a 3D mesh); it needs the 3D model (model=3d, --model 3d)")
+        raise InputError(f"mesh {mesh} has three counts (a 3D mesh); it needs the 3D model (model=3d, --model 3d; the bone's default)")
     first, second = parse_mesh_size(mesh)
     lo = MIN_MESH.get(geometry, (1, 1))
     if first < lo[0] or second < lo[1]:

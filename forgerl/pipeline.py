@@ -64,7 +64,7 @@ class PipelinePreset:
 
 
 PRESETS: dict[str, PipelinePreset] = {
-    "quick": PipelinePreset(meshes={"cylinder": "10x16", "bone": "48x8"}, dataset_episodes=40,
+    "quick": PipelinePreset(meshes={"cylinder": "10x16", "bone": "12x2x2"}, dataset_episodes=40,
                             surrogate_iterations=400, algo="sac", policy_steps=120_000, random_surfaces=20,
                             range_surfaces=20, report_surfaces="test", workers=2, wall_estimate="≈ 15 min"),
     "paper": PipelinePreset(meshes={}, dataset_episodes=300, surrogate_iterations=800, algo="sac",

@@ -210,9 +210,10 @@ BONE = Geometry(
     initial_velocity_mm_s=0.0286,
     max_velocity_change_mm_s=5e-3,
     final_strain=1.588,
-    # The FE plane-strain section with μ = 0.1 ends near 37 MN (the friction hill of a strip 57× longer
-    # than high); the frictionless homogeneous stand-in near 1.2 MN.
-    force_scale_n=4.0e7,
+    # The default 3D FE bone with μ = 0.1 ends near 2.3 MN on the fixed profile (σ ≈ 61 MPa); the dataset's
+    # fastest profiles (σ up to ≈ 180 MPa) reach ≈ 5.5 MN; the frictionless homogeneous stand-in ends near
+    # 1.2 MN. (The plane-strain section, with no spread in width, ends near 37 MN.)
+    force_scale_n=4.0e6,
     velocity_scale_mm_s=0.25,
     surface_strain_max=1.6,
     max_episode_steps=4000,

@@ -32,7 +32,7 @@ class CompressionEnv(gym.Env[np.ndarray, np.ndarray]):
     ## Observation Space
 
     `Box(-1, 10, (3,), float32)`: (F, v, d) scaled to ≈ 0 … 1 by `forgerl.process.scaled_observation`:
-    die force over `force_scale_n` (5 kN cylinder, 40 MN bone), die velocity over `velocity_scale_mm_s`
+    die force over `force_scale_n` (5 kN cylinder, 4 MN bone), die velocity over `velocity_scale_mm_s`
     (0.05 / 0.25 mm/s), die displacement over the stroke. The bounds are a generous envelope (a velocity
     one press limit below 0 ends the episode; the stroke caps d at 1), not a normalisation. The element
     stress is not observed (no press measures it); it is in `info`.
@@ -65,7 +65,7 @@ class CompressionEnv(gym.Env[np.ndarray, np.ndarray]):
     - `backend`: a name of `forgerl.registry.BACKENDS`: `"fe"` (default, the implicit FE) or `"homogeneous"`
       (the analytic stand-in), or any backend registered later (a surrogate).
     - `backend_kwargs`: the backend factory's keyword arguments, e.g. the FE's `mesh` (`"NRxNZ"`, default
-      the geometry's: 20x32 cylinder, 96x16 bone) and `friction`, the homogeneous `stress_factor`.
+      the geometry's: 20x32 cylinder, 24x4x4 3D bone) and `friction`, the homogeneous `stress_factor`.
     - `process`: any object implementing the Process seam; overrides `backend` (tests).
 
     `info` of every reset and step: `sigma_mpa` (element stress), `time_s`, `force_n`,

@@ -30,11 +30,17 @@ SHIPPED = {"cylinder": "cylinder.npz", "bone": "bone.npz"}
 
 
 def regenerate_command(dataset_config: dict[str, Any], settings: dict[str, Any]) -> str:
-    """The commands that rebuild a model from scratch: its dataset, then the fit, with their seeds."""
+    """The commands that rebuild a model from scratch: its dataset (with the FE model, mesh and every other
+    backend argument the dataset's manifest names), then the fit, with their seeds."""
     g = dataset_config["geometry"]
+    backend = "" if dataset_config.get("backend", "fe") == "fe" else f" --backend {dataset_config['backend']}"
+    backend += "".join(
+        f" --mesh {value}" if key == "mesh" else f" --backend-arg {key}={value}"
+        for key, value in sorted((dataset_config.get("backend_kwargs") or {}).items()) if value is not None
+    )
     return (
         f"forgerl generate-dataset --geometry {g} --episodes {dataset_config['episodes']} "
-        f"--seed {dataset_config['seed']} --workers 2 --out runs/ds_{g} && "
+        f"--seed {dataset_config['seed']}{backend} --workers 2 --out runs/ds_{g} && "
         f"forgerl train-surrogate --data runs/ds_{g} --family {settings['family']} --seed {settings['seed']} "
         f"--iterations {settings['iterations']} --out runs/surrogate_{g}"
     )

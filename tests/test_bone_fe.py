@@ -47,7 +47,7 @@ class Stroke:
 
 @pytest.fixture(scope="module")
 def constant_velocity() -> Stroke:
-    process = FEProcess(BONE, FESettings(mesh=MESH))
+    process = FEProcess(BONE, FESettings(mesh=MESH, model="plane-strain"))
     solver, mesh = process.solver, process.mesh
     m = process.reset(draw_surface(BONE, SEED, SCALE))
     area0 = solver.volume()
@@ -131,7 +131,7 @@ def test_shaft_stress_is_low_before_contact_and_governs_after(constant_velocity:
 
 
 def test_fixed_profile_runs_through_the_free_end_fold_over() -> None:
-    process = FEProcess(BONE, FESettings(mesh=MESH))
+    process = FEProcess(BONE, FESettings(mesh=MESH, model="plane-strain"))
     profile = fixed_profile(BONE)
     m = process.reset(draw_surface(BONE, SEED, 1.28))
     cutbacks = 0

@@ -47,7 +47,9 @@ def test_generate_writes_shards_manifest_and_every_column(reference):
     assert figures["statuses"] == {"done": 4} and figures["shards"] == 2 and figures["rollouts_run"] == 4
     manifest = json.loads((out / storage.MANIFEST).read_text())
     assert manifest["schema_version"] == storage.SCHEMA_VERSION
-    assert manifest["config"] == _config().to_json() and manifest["config"]["seed"] == 7
+    # The config as given, with the backend's defaults named (so the rows say what made them).
+    assert manifest["config"] == {**_config().to_json(), "backend_kwargs": {"stress_factor": 1.0}}
+    assert manifest["config"]["seed"] == 7
     for key, entry in manifest["shards"].items():
         assert entry["rollout_ids"] == [2 * int(key), 2 * int(key) + 1]
         assert len(entry["surface_seeds"]) == 2
@@ -301,7 +303,8 @@ def test_generate_runs_a_backend_and_a_controller_with_arguments(tmp_path):
     assert figures["backend_kwargs"] == {"stress_factor": 1.1} and figures["controller"] == "pid"
     dataset = load_dataset(out)
     assert {row["family"] for row in dataset.rollouts} == {"pid"}
-    assert json.loads((out / storage.MANIFEST).read_text())["config"]["controller_kwargs"] == {"goal_mpa": 55}
+    stored = json.loads((out / storage.MANIFEST).read_text())["config"]
+    assert stored["controller_kwargs"]["goal_mpa"] == 55 and stored["backend_kwargs"] == {"stress_factor": 1.1}
     # Held at 55 MPa, not at 61 (after the elastic rise and the press-limited approach).
     sigma = dataset.intervals["sigma"][dataset.intervals["t"] > 100.0]
     assert np.abs(np.median(sigma) - 55.0) < 2.0

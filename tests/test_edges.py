@@ -393,9 +393,12 @@ def test_case10_negative_looking_values_reach_their_own_check(capsys: pytest.Cap
 
 
 def test_case10_meshes_too_coarse_are_refused_or_warned_in_user_terms(capsys: pytest.CaptureFixture[str]) -> None:
-    code, _, err = _main(capsys, "simulate", "--geometry", "bone", "--controller", "fixed", "--mesh", "1x1")
+    code, _, err = _main(capsys, "simulate", "--geometry", "bone", "--controller", "fixed", "--mesh", "1x1x1")
     line = _one_line(err)
-    assert code == 2 and "mesh 1x1" in line and "at least 3x1" in line and "elements_along" not in line
+    assert code == 2 and "mesh 1x1x1" in line and "at least 3x1x1" in line and "elements_along" not in line
+    code, _, err = _main(capsys, "simulate", "--geometry", "bone", "--model", "plane-strain", "--controller", "fixed",
+                         "--mesh", "1x1")
+    assert code == 2 and "at least 3x1" in _one_line(err)
     with pytest.raises(InputError, match="at least 2x2"):
         limits.check_mesh("cylinder", "1x1")
     assert limits.check_mesh("cylinder", " 2X2") == "2x2" and limits.coarse_mesh_warning("20x32") is None

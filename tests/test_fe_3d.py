@@ -272,8 +272,9 @@ def test_the_3d_bone_runs_through_the_fe_backend() -> None:
     stresses = m.info["group_stress_mpa"]
     assert stresses["base"] > 20.0 and stresses["shaft"] < 0.5 * stresses["base"]
     assert process.solver.volume() == pytest.approx(volume, rel=2e-3)
-    # The plane-strain section stays the default.
-    assert FEProcess(BONE, FESettings(mesh="6x2")).model == "plane-strain"
+    # The 3D model is the bone's default; the plane-strain section is there by name.
+    assert FEProcess(BONE, FESettings(mesh="6x2x2")).model == "3d"
+    assert FEProcess(BONE, FESettings(mesh="6x2", model="plane-strain")).model == "plane-strain"
 
 
 @pytest.mark.parametrize(
@@ -284,12 +285,13 @@ def test_the_3d_bone_runs_through_the_fe_backend() -> None:
         (lambda: bone_mesh_3d(6, 0, 2), "elements_width = 0"),
         (lambda: parse_mesh_size_3d("32x6"), "ALONGxWIDTHxTHROUGH"),
         (lambda: parse_mesh_size_3d("32x0x6"), "at least one element"),
-        (lambda: check_mesh("bone", "32x6x6"), "needs the 3D model"),
+        (lambda: check_mesh("bone", "32x6x6", "plane-strain"), "needs the 3D model"),
+        (lambda: check_mesh("bone", "96x16"), "model=plane-strain"),
         (lambda: check_mesh("bone", "96x16", "3d"), "ALONGxWIDTHxTHROUGH"),
         (lambda: check_mesh("bone", "2x2x2", "3d"), "too coarse"),
         (lambda: check_mesh("bone", "200x200x200", "3d"), "too fine"),
         (lambda: fe_process(CYLINDER, model="3d"), "not available for the cylinder"),
-        (lambda: fe_process(BONE, model="3D"), "allowed: plane-strain, 3d"),
+        (lambda: fe_process(BONE, model="3D"), "allowed: 3d, plane-strain"),
         (lambda: fe_process(BONE, model="3d", mesh="6x2x2", bone_depth_mm=0.0), "must be > 0"),
         (lambda: fe_process(BONE, model="3d", mesh="6x2x2", slip_velocity_mm_s=-1.0), "slip velocity -1.0"),
         (lambda: Solver3D(cylinder_mesh("2x2"), PERFECTLY_PLASTIC, _settings(0.1), top_z=4.0), "needs a HexMesh"),

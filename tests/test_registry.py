@@ -52,7 +52,7 @@ process = make_process(BONE, "biased", {"stress_factor": 0.9})
 make_controller("pid", {"kp": 2.0})
 assert process.stress_factor == 0.9
 assert not any(m.startswith("forgerl.fe") for m in sys.modules), sorted(sys.modules)
-make_process(BONE, "fe", {"mesh": "6x2"})
+make_process(BONE, "fe", {"mesh": "6x2x2"})
 assert "forgerl.fe.process" in sys.modules
 print("ok")
 """

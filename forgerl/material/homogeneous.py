@@ -13,8 +13,8 @@ The blocks are part of the geometry record (``Geometry.blocks``, ``forgerl.proce
   the two bases (h_b = 22 mm), the two cosine transitions cut into thin slices, each touched when the die
   reaches its height, and the shaft (h_b = 10 mm, in contact from d = 12 mm, global strain 0.79), at the
   FE's plane-strain depth, so volume conservation stretches only the length. The force at the stroke is
-  ≈ 1.2 MN at 61 MPa, well inside the observation scale ``BONE.force_scale_n`` (set by the FE, whose
-  friction hill reaches ≈ 37 MN). The measured stress is the larger of the base and shaft group stresses,
+  ≈ 1.2 MN at 61 MPa, inside the observation scale ``BONE.force_scale_n`` (set by the 3D FE, whose
+  friction raises it to ≈ 2.3 MN). The measured stress is the larger of the base and shaft group stresses,
   as SPEC §4 defines σ for the bone; a group not yet in contact reports 0 MPa; the transitions carry force
   but are not measured, as in the FE.
 
