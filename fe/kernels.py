@@ -468,6 +468,25 @@ def element_forces_tangents(
     return ok
 
 
+@njit(cache=True)
+def assemble_triplets(
+    out: np.ndarray, slots: np.ndarray, zero: np.ndarray, unit: np.ndarray, element_values: np.ndarray,
+    contact_values: np.ndarray,
+) -> None:
+    """Sum the triplets' values (the element blocks', then the contact blocks', flat) into out[slots[i]], then
+    zero the entries at ``zero`` and set those at ``unit`` to 1 (the fixed dofs' rows and columns); out is
+    cleared first."""
+    out[:] = 0.0
+    k = element_values.size
+    for i in range(k):
+        out[slots[i]] += element_values[i]
+    for i in range(contact_values.size):
+        out[slots[k + i]] += contact_values[i]
+    for i in range(zero.size):
+        out[zero[i]] = 0.0
+    for i in range(unit.size):
+        out[unit[i]] = 1.0
+
 
 @njit(cache=True)
 def contact_forces(

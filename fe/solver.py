@@ -137,6 +137,11 @@ class SolverState:
     def copy(self) -> SolverState:
         return copy.deepcopy(self)
 
+    def snapshot(self) -> SolverState:
+        """A branch point for the solver's own cut-backs: a shallow copy, since committing an increment
+        (``Solver._commit``) binds new arrays and never writes into the committed ones."""
+        return copy.copy(self)
+
 
 @dataclass
 class IncrementStats:
@@ -189,13 +194,17 @@ class TripletPattern:
         self.rows, self.cols = keys % n, keys // n
         self.zero = fixed[self.rows] | fixed[self.cols]
         self.unit = np.flatnonzero(self.zero & (self.rows == self.cols))
+        self._slots = (self.inverse, np.flatnonzero(self.zero), self.unit)
+        """Where each triplet adds, which entries are zeroed and which set to 1, in the assembled storage."""
+
+    def _assemble(self, out: np.ndarray, element_tangents: np.ndarray, contact_tangents: np.ndarray) -> None:
+        """Write the assembled entries into the flat storage ``out`` at the positions of ``_slots``."""
+        kernels.assemble_triplets(out, *self._slots, element_tangents.ravel(), contact_tangents.ravel())
 
     def values(self, element_tangents: np.ndarray, contact_tangents: np.ndarray) -> np.ndarray:
         """Assembled matrix entries, one per distinct (row, column) of the pattern, column-major."""
-        values = np.concatenate([element_tangents.ravel(), contact_tangents.ravel()])
-        data = np.bincount(self.inverse, weights=values, minlength=self.zero.size)
-        data[self.zero] = 0.0
-        data[self.unit] = 1.0
+        data = np.empty(self.zero.size)
+        self._assemble(data, element_tangents, contact_tangents)
         return data
 
 
@@ -205,7 +214,9 @@ class SparsePattern(TripletPattern):
     Triplets: 64 per element, then 4 per surface node (the contact 2×2 blocks), in that order. The solve is
     LAPACK's banded LU (dgbtrf/dgbtrs) in the node numbering or its reverse Cuthill–McKee permutation,
     whichever has the smaller bandwidth: the structured meshes of this project have bandwidths of 20–50 dofs,
-    where the banded LU is ~4× faster than SciPy's SuperLU (1.0 ms against 4 ms for the 20×32 cylinder).
+    where the banded LU is ~4× faster than SciPy's SuperLU (1.0 ms against 4 ms for the 20×32 cylinder). The
+    triplets are added straight into the band storage, which is Fortran-ordered so that LAPACK factorises it
+    in place instead of copying it.
     """
 
     def __init__(self, mesh: Mesh, fixed: np.ndarray) -> None:
@@ -218,8 +229,9 @@ class SparsePattern(TripletPattern):
         position[self.order] = np.arange(n)
         r, c = position[row_u], position[col_u]
         self.bandwidth = int(np.abs(r - c).max())
-        self._band_shape = (3 * self.bandwidth + 1, n)
-        self._band_index = np.ravel_multi_index((2 * self.bandwidth + r - c, c), self._band_shape)
+        self._band = np.zeros((3 * self.bandwidth + 1, n), order="F")
+        band_index = np.ravel_multi_index((2 * self.bandwidth + r - c, c), self._band.shape, order="F")
+        self._slots = tuple(band_index[slot] for slot in self._slots)
 
     def _narrowest_ordering(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
         """New-to-old dof permutation: identity or reverse Cuthill–McKee, whichever has the smaller bandwidth."""
@@ -232,10 +244,9 @@ class SparsePattern(TripletPattern):
 
     def solve(self, element_tangents: np.ndarray, contact_tangents: np.ndarray, rhs: np.ndarray) -> np.ndarray | None:
         """Solution of K x = rhs by banded LU with partial pivoting; None when K is singular."""
-        band = np.zeros(self._band_shape)
-        band.flat[self._band_index] = self.values(element_tangents, contact_tangents)
+        self._assemble(self._band.ravel(order="F"), element_tangents, contact_tangents)
         k = self.bandwidth
-        lu, pivots, info = lapack.dgbtrf(band, k, k, overwrite_ab=True)
+        lu, pivots, info = lapack.dgbtrf(self._band, k, k, overwrite_ab=True)
         if info != 0:
             return None
         x, info = lapack.dgbtrs(lu, k, k, rhs[self.order], pivots)
@@ -276,6 +287,7 @@ class Solver:
         self._force = np.zeros((m, 8))
         self._tangent = np.zeros((m, 8, 8))
         self._contact = (np.zeros(s), np.zeros(s), np.zeros((s, 2, 2)))
+        self._pending: tuple[np.ndarray, float] | None = None
         self.reset(table)
 
     def reset(self, table: YieldTable) -> None:
@@ -298,29 +310,39 @@ class Solver:
         )
 
     # -- one increment -------------------------------------------------------------------------------------
-    def _evaluate(self, u: np.ndarray, dt: float, die_z: float, slip_scale: float, tangent: bool = True):
-        """Residual (N) at u with the element and contact tangents (the analytic tangent costs ~1.6 force
-        evaluations, and Newton needs it at every accepted point; ``tangent`` is a hint a model may use to
-        defer it to ``_linear_solve``, the 2D one computes it always)."""
+    def _element_call(self, u: np.ndarray, dt: float, with_tangent: bool) -> tuple[bool, tuple]:
+        """Element forces (and tangents) into ``_force`` (``_tangent``) at u; returns (finite, trial state)."""
         st, st_ = self.state, self.settings
         m = self.mesh.n_elements
         trial = (np.empty((m, 4, 5)), np.empty((m, 4, 4)), np.empty((m, 4, 4)), np.empty((m, 4)), np.empty(m))
         ok = kernels.element_forces_tangents(
             self.mesh.elements, u, (self.dndx, self.shape, self.radius, self.weight),
             (st.fbar, st.be, st.plastic_strain), dt, (st_.bulk_mpa, st_.shear_mpa), self.mesh.axisymmetric,
-            self.table_args, True, self._force, self._tangent, trial,
+            self.table_args, with_tangent, self._force, self._tangent, trial,
         )
+        return ok, trial
+
+    def _evaluate(self, u: np.ndarray, dt: float, die_z: float, slip_scale: float, tangent: bool = True):
+        """Residual (N) at u with the contact tangents and, with ``tangent``, the element tangents (otherwise
+        deferred to ``_linear_solve``: the analytic tangent costs ~0.6 force evaluations, and the point a line
+        search accepts is most often the converged one, whose tangent is never needed)."""
+        ok, trial = self._element_call(u, dt, tangent)
+        self._pending = None if tangent else (u.copy(), dt)
+        residual = np.bincount(self.element_dofs, weights=self._force.ravel(), minlength=u.size)
+        self._add_contact(u, die_z, slip_scale, residual)
+        residual[self.fixed] = 0.0
+        return ok, residual, trial
+
+    def _add_contact(self, u: np.ndarray, die_z: float, slip_scale: float, residual: np.ndarray) -> None:
+        """Die contact at u: the forces and tangents into ``_contact``, the forces added to the residual."""
         normal, tangential, ctangent = self._contact
         sn = self.mesh.surface_nodes
         kernels.contact_forces(
-            self.mesh.nodes, u, sn, self.mesh.nodes[sn, 0] + st.u[2 * sn], die_z, self.contact_stiffness,
-            st_.friction, slip_scale, normal, tangential, ctangent,
+            self.mesh.nodes, u, sn, self.mesh.nodes[sn, 0] + self.state.u[2 * sn], die_z, self.contact_stiffness,
+            self.settings.friction, slip_scale, normal, tangential, ctangent,
         )
-        residual = np.bincount(self.element_dofs, weights=self._force.ravel(), minlength=u.size)
         residual[2 * sn] -= tangential
         residual[2 * sn + 1] += normal
-        residual[self.fixed] = 0.0
-        return ok, residual, trial
 
     def _newton(self, dt: float, die_z: float, u: np.ndarray, slip_scale: float) -> tuple[bool, list[float], tuple]:
         """Newton iterations from the predictor u (modified in place); returns (converged, residuals, trial)."""
@@ -342,7 +364,12 @@ class Solver:
             ok, residual, trial = self._line_search(u, du, norm, dt, die_z, slip_scale)
 
     def _linear_solve(self, residual: np.ndarray) -> np.ndarray | None:
-        """The Newton step: the solution of K du = −R with the tangent of the last evaluation."""
+        """The Newton step: the solution of K du = −R with the tangent at the last evaluated point (its element
+        tangents computed here when ``_evaluate`` deferred them)."""
+        if self._pending is not None:
+            u, dt = self._pending
+            self._element_call(u, dt, True)
+            self._pending = None
         return self.pattern.solve(self._tangent, self._contact[2], -residual)
 
     def _line_search(self, u: np.ndarray, du: np.ndarray, norm: float, dt: float, die_z: float,
@@ -439,11 +466,11 @@ class Solver:
         :raises FESolverError: after ``max_cutbacks`` halvings without convergence; the state is unchanged.
         """
         stats = IncrementStats()
-        start = self.state.copy()
+        start = self.state.snapshot()
         remaining, step = dt, dt
         while remaining > 1e-12 * dt:
             h = min(step, remaining)
-            saved = self.state.copy()
+            saved = self.state.snapshot()
             target = None
             if fixed_values is not None:
                 target = start.u[self.fixed] + (fixed_values - start.u[self.fixed]) * ((dt - remaining + h) / dt)

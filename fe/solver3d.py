@@ -177,32 +177,15 @@ class Solver3D(Solver):
         )
         return ok, trial
 
-    def _linear_solve(self, residual: np.ndarray) -> np.ndarray | None:
-        """The Newton step; the element tangents of a line-search point are computed here, only when Newton
-        goes on from it (most increments converge at the first full step, whose tangent is never needed)."""
-        if self._pending is not None:
-            u, dt = self._pending
-            self._element_call(u, dt, True)
-            self._pending = None
-        return self.pattern.solve(self._tangent, self._contact[2], -residual)
-
-    def _evaluate(self, u: np.ndarray, dt: float, die_z: float, slip_scale: float, tangent: bool = True):
-        """Residual (N) at u with the contact tangents and, with ``tangent``, the element tangents (otherwise
-        deferred to ``_linear_solve``)."""
-        st, st_ = self.state, self.settings
-        ok, trial = self._element_call(u, dt, tangent)
-        self._pending = None if tangent else (u.copy(), dt)
+    def _add_contact(self, u: np.ndarray, die_z: float, slip_scale: float, residual: np.ndarray) -> None:
         normal, tangential, ctangent = self._contact
         sn = self.mesh.surface_nodes
-        start = self.mesh.nodes[sn, :2] + st.u.reshape(-1, 3)[sn, :2]
-        hex_kernels.contact_forces_3d(self.mesh.nodes, u, sn, start, die_z, self.contact_stiffness, st_.friction,
-                                      slip_scale, normal, tangential, ctangent)
-        residual = np.bincount(self.element_dofs, weights=self._force.ravel(), minlength=u.size)
+        start = self.mesh.nodes[sn, :2] + self.state.u.reshape(-1, 3)[sn, :2]
+        hex_kernels.contact_forces_3d(self.mesh.nodes, u, sn, start, die_z, self.contact_stiffness,
+                                      self.settings.friction, slip_scale, normal, tangential, ctangent)
         residual[3 * sn] -= tangential[:, 0]
         residual[3 * sn + 1] -= tangential[:, 1]
         residual[3 * sn + 2] += normal
-        residual[self.fixed] = 0.0
-        return ok, residual, trial
 
     def _constrain(self, u: np.ndarray) -> None:
         u[3 * self.mesh.symmetry_x_nodes] = 0.0

@@ -122,12 +122,15 @@ class FlowStressSurface:
         The roughness factor is interpolated bilinearly in (ε, log ε̇) and held at the grid edges; the base
         model is evaluated exactly, so the surface is rate-sensitive beyond the table too.
         """
-        e, rate = np.broadcast_arrays(np.asarray(strain, dtype=float), np.asarray(strain_rate, dtype=float))
+        # Not broadcast first: for a table (a column of strains, a row of rates) the per-axis terms are then
+        # computed once per strain and once per rate.
+        e, rate = np.asarray(strain, dtype=float), np.asarray(strain_rate, dtype=float)
         base = flow_stress(e, rate, self.material)
         return self.global_scale * base * self.roughness_at(e, rate)
 
     def roughness_at(self, e: np.ndarray, rate: np.ndarray) -> np.ndarray:
-        """The rough layers' product L1·L2·L3 at true strains ``e`` and rates ``rate`` (1/s), same shapes."""
+        """The rough layers' product L1·L2·L3 at true strains ``e`` and rates ``rate`` (1/s), broadcast
+        against each other."""
         e_pos = _grid_position(e, self.strain[0], self.strain[1] - self.strain[0], self.strain.size)
         log_rate = np.log(self.strain_rate)
         r_pos = _grid_position(np.log(rate), log_rate[0], log_rate[1] - log_rate[0], log_rate.size)
