@@ -40,7 +40,7 @@ VOIGT = ((0, 0), (1, 1), (2, 2), (0, 1), (1, 2), (0, 2))
 _JACOBI_SWEEPS = 30
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def symmetric_eigen(a: np.ndarray, values: np.ndarray, vectors: np.ndarray) -> None:
     """Eigen decomposition of a symmetric 3×3 matrix (Voigt 6-vector ``a``) by cyclic Jacobi rotations.
 
@@ -134,7 +134,7 @@ def _product_3x3(a: np.ndarray, b: np.ndarray, out: np.ndarray, transpose_b: boo
             out[3 * i + j] = acc
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def hencky_return_map_3d(
     f: np.ndarray, f_n: np.ndarray, be_n: np.ndarray, ep_n: float, dt: float, moduli: tuple, flow: tuple,
     tau: np.ndarray, be: np.ndarray, with_tangent: bool, dtau: np.ndarray, work: np.ndarray,
@@ -192,7 +192,7 @@ def hencky_return_map_3d(
     return dgamma
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _tangent_3d(
     lam: np.ndarray, vec: np.ndarray, dev: np.ndarray, dgamma: float, q_trial: float, scale: float, ep_n: float,
     dt: float, moduli: tuple, flow: tuple, finv_n: np.ndarray, bn: np.ndarray, dfm: np.ndarray,
@@ -240,7 +240,7 @@ def _tangent_3d(
                                 + (vi0 * vj2 + vi2 * vj0) * t02)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _hex_element(
     ue: np.ndarray, dndx: np.ndarray, weight: np.ndarray, committed: tuple, dt: float, moduli: tuple,
     flow: tuple, with_tangent: bool, buffers: tuple, outputs: tuple,

@@ -15,6 +15,9 @@ The element tangent is the exact derivative of the element's algorithmic interna
 tangent of the return map (rate term included) in principal log-strain space, pushed through the isotropic
 tensor function of b_e, the F-bar scaling and the spatial gradients by the chain rule (``_element_state``);
 tests check it against finite differences of the force.
+
+The helpers are inlined into the element loop (``inline="always"``): Numba then drops most of the reference
+counting of the array views handed down per element and Gauss point, a fifth of the loop's time otherwise.
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ RETURN_MAP_RTOL = 1e-13
 """Relative tolerance on the yield function of the local return-map solve (tight: the FD tangent needs it)."""
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _plastic_multiplier(
     q_trial: float, ep_n: float, dt: float, shear: float, flow: tuple
 ) -> float:
@@ -86,7 +89,7 @@ def _product_2x2(
     return a00 * b00 + a01 * b10, a00 * b01 + a01 * b11, a10 * b00 + a11 * b10, a10 * b01 + a11 * b11
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _principal_tangent(
     dev: np.ndarray, dgamma: float, q_trial: float, ep_n: float, dt: float, moduli: tuple, flow: tuple,
     out: np.ndarray,
@@ -189,7 +192,7 @@ def _consistent_tangent(
             dtau[r, k] = acc
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def hencky_return_map(
     f: np.ndarray,
     f_n: np.ndarray,
@@ -258,7 +261,7 @@ def hencky_return_map(
     return dgamma
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _deformation_gradient(
     ue: np.ndarray, dndx: np.ndarray, shape: np.ndarray, radius: float, axisymmetric: bool, out: np.ndarray
 ) -> None:
@@ -275,7 +278,7 @@ def _deformation_gradient(
     out[4] = 1.0 + ux / radius if axisymmetric else 1.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _gradient_derivatives(
     f: np.ndarray, dndx: np.ndarray, shape: np.ndarray, radius: float, axisymmetric: bool,
     dfdu: np.ndarray, djdu: np.ndarray,
@@ -350,7 +353,7 @@ def _add_gauss_point_tangent(
             tangent[2 * a + 1, k] += gp.scale * dfz + d_scale * fz
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _element_state(
     ue: np.ndarray,
     dndx: np.ndarray,
@@ -463,8 +466,10 @@ def element_forces_tangents(
             ue, dndx[e], shape, radius[e], weight[e], (fbar_n[e], be_n[e], ep_n[e]), dt, moduli, axisymmetric,
             flow, with_tangent, buffers, (force[e], tangent[e], fbar[e], tau[e], be[e], dgamma[e]),
         )
-        if not (np.all(np.isfinite(force[e])) and j_centre[e] > 0.0):
-            ok = False
+        finite = j_centre[e] > 0.0
+        for i in range(8):
+            finite = finite and math.isfinite(force[e, i])
+        ok = ok and finite
     return ok
 
 

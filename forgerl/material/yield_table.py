@@ -23,7 +23,7 @@ def _grid_coordinate(position: float, n: int) -> tuple[float, float]:
     return position, 1.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def yield_stress(plastic_strain: float, log10_rate: float, flow: tuple) -> tuple[float, float, float]:
     """Bilinear σ_y (MPa) and its derivatives ∂σ/∂ε̄p, ∂σ/∂log10(ε̄̇p); edge values held outside the grids.
 
