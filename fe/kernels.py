@@ -194,6 +194,7 @@ def _consistent_tangent(
 
 @njit(cache=True, inline="always")
 def hencky_return_map(
+    q: int,
     f: np.ndarray,
     f_n: np.ndarray,
     be_n: np.ndarray,
@@ -207,26 +208,26 @@ def hencky_return_map(
     dtau: np.ndarray,
     work: np.ndarray,
 ) -> float:
-    """Exponential-map J2 return at one Gauss point; writes Kirchhoff τ and elastic b_e, returns Δγ (= Δε̄p).
+    """Exponential-map J2 return at Gauss point q; writes its Kirchhoff τ and elastic b_e, returns Δγ (= Δε̄p).
 
-    :param f: deformation gradient at t_{n+1} (flat, see module docstring); f_n the one at t_n.
-    :param be_n: elastic left Cauchy–Green tensor at t_n (flat symmetric).
+    :param f: deformation gradients at t_{n+1} (per point, flat, see module docstring); f_n those at t_n.
+    :param be_n: elastic left Cauchy–Green tensors at t_n (per point, flat symmetric); tau, be: the outputs.
     :param dt: increment length (s), for the plastic strain rate Δγ/dt.
     :param moduli: (bulk modulus K, shear modulus G) in MPa; flow: the yield table (see ``yield_stress``).
-    :param with_tangent: also write dtau (4, 5) = ∂τ/∂F, the algorithmic (consistent) material tangent.
+    :param with_tangent: also write dtau[q] (4, 5) = ∂τ/∂F, the algorithmic (consistent) material tangent.
     :param work: (15, 5) scratch space.
     """
     bulk, shear = moduli
     # Incremental gradient ΔF = F F_n^{-1} (in-plane block and out-of-plane scalar).
-    det_n = f_n[0] * f_n[3] - f_n[1] * f_n[2]
-    i00, i01, i10, i11 = f_n[3] / det_n, -f_n[1] / det_n, -f_n[2] / det_n, f_n[0] / det_n
-    d00, d01, d10, d11 = _product_2x2(f[0], f[1], f[2], f[3], i00, i01, i10, i11)
-    d33 = f[4] / f_n[4]
+    det_n = f_n[q, 0] * f_n[q, 3] - f_n[q, 1] * f_n[q, 2]
+    i00, i01, i10, i11 = f_n[q, 3] / det_n, -f_n[q, 1] / det_n, -f_n[q, 2] / det_n, f_n[q, 0] / det_n
+    d00, d01, d10, d11 = _product_2x2(f[q, 0], f[q, 1], f[q, 2], f[q, 3], i00, i01, i10, i11)
+    d33 = f[q, 4] / f_n[q, 4]
     # Trial elastic b_e = ΔF b_e,n ΔF^T.
-    a00, a01, a11 = be_n[0], be_n[1], be_n[2]
+    a00, a01, a11 = be_n[q, 0], be_n[q, 1], be_n[q, 2]
     t00, t01, t10, t11 = _product_2x2(d00, d01, d10, d11, a00, a01, a01, a11)
     bxx, bxz, _, bzz = _product_2x2(t00, t01, t10, t11, d00, d10, d01, d11)
-    byy = d33 * d33 * be_n[3]
+    byy = d33 * d33 * be_n[q, 3]
     # Principal values and directions of the in-plane block (closed form; exact for equal eigenvalues too).
     mean = 0.5 * (bxx + bzz)
     radius = math.sqrt(0.25 * (bxx - bzz) ** 2 + bxz * bxz)
@@ -246,57 +247,65 @@ def hencky_return_map(
     tau3 = pressure + 2.0 * shear * dev3
     be1 = math.exp(2.0 * (dev1 + vol / 3.0))
     be2 = math.exp(2.0 * (dev2 + vol / 3.0))
-    tau[0] = c * c * tau1 + s * s * tau2
-    tau[1] = c * s * (tau1 - tau2)
-    tau[2] = s * s * tau1 + c * c * tau2
-    tau[3] = tau3
-    be[0] = c * c * be1 + s * s * be2
-    be[1] = c * s * (be1 - be2)
-    be[2] = s * s * be1 + c * c * be2
-    be[3] = math.exp(2.0 * (dev3 + vol / 3.0))
+    tau[q, 0] = c * c * tau1 + s * s * tau2
+    tau[q, 1] = c * s * (tau1 - tau2)
+    tau[q, 2] = s * s * tau1 + c * c * tau2
+    tau[q, 3] = tau3
+    be[q, 0] = c * c * be1 + s * s * be2
+    be[q, 1] = c * s * (be1 - be2)
+    be[q, 2] = s * s * be1 + c * c * be2
+    be[q, 3] = math.exp(2.0 * (dev3 + vol / 3.0))
     if with_tangent:
         kin = TrialKinematics(i00, i01, i10, i11, d00, d01, d10, d11, d33, b1, b2, byy, c, s, eps1, eps2, eps3)
         ret = ReturnMapResult(dgamma, q_trial, scale, vol, tau1, tau2, tau3)
-        _consistent_tangent(kin, ret, dev, f_n, be_n, ep_n, dt, moduli, flow, dtau, work)
+        _consistent_tangent(kin, ret, dev, f_n[q], be_n[q], ep_n, dt, moduli, flow, dtau[q], work)
     return dgamma
 
 
 @njit(cache=True, inline="always")
 def _deformation_gradient(
-    ue: np.ndarray, dndx: np.ndarray, shape: np.ndarray, radius: float, axisymmetric: bool, out: np.ndarray
+    ue: np.ndarray, dndx: np.ndarray, shape: np.ndarray, radius: np.ndarray, q: int, axisymmetric: bool,
+    out: np.ndarray,
 ) -> None:
-    """Flat F at one point from nodal displacements ue (4, 2); hoop stretch 1 + u_x/R when axisymmetric."""
+    """Flat F at point q into out[q] from nodal displacements ue (4, 2); hoop stretch 1 + u_x/R when
+    axisymmetric. (Points are indices, not views, here and below: see the module docstring.)"""
     f00, f01, f10, f11 = 1.0, 0.0, 0.0, 1.0
     ux = 0.0
     for a in range(4):
-        f00 += ue[a, 0] * dndx[a, 0]
-        f01 += ue[a, 0] * dndx[a, 1]
-        f10 += ue[a, 1] * dndx[a, 0]
-        f11 += ue[a, 1] * dndx[a, 1]
-        ux += shape[a] * ue[a, 0]
-    out[0], out[1], out[2], out[3] = f00, f01, f10, f11
-    out[4] = 1.0 + ux / radius if axisymmetric else 1.0
+        f00 += ue[a, 0] * dndx[q, a, 0]
+        f01 += ue[a, 0] * dndx[q, a, 1]
+        f10 += ue[a, 1] * dndx[q, a, 0]
+        f11 += ue[a, 1] * dndx[q, a, 1]
+        ux += shape[q, a] * ue[a, 0]
+    out[q, 0], out[q, 1], out[q, 2], out[q, 3] = f00, f01, f10, f11
+    out[q, 4] = 1.0 + ux / radius[q] if axisymmetric else 1.0
+
+
+@njit(cache=True, inline="always")
+def _determinant(f: np.ndarray, q: int) -> float:
+    """J = det F of the flat F at point q."""
+    return (f[q, 0] * f[q, 3] - f[q, 1] * f[q, 2]) * f[q, 4]
 
 
 @njit(cache=True, inline="always")
 def _gradient_derivatives(
-    f: np.ndarray, dndx: np.ndarray, shape: np.ndarray, radius: float, axisymmetric: bool,
+    f: np.ndarray, dndx: np.ndarray, shape: np.ndarray, radius: np.ndarray, q: int, axisymmetric: bool,
     dfdu: np.ndarray, djdu: np.ndarray,
-) -> float:
-    """∂F/∂u (5, 8) and ∂J/∂u (8,) at one point (F is linear in the nodal displacements); returns J."""
-    dfdu[:] = 0.0
+) -> None:
+    """∂F/∂u (5, 8) and ∂J/∂u (8,) at point q into dfdu[q], djdu[q] (F is linear in the nodal displacements)."""
+    dfdu[q] = 0.0
     for a in range(4):
-        dfdu[0, 2 * a] = dndx[a, 0]
-        dfdu[1, 2 * a] = dndx[a, 1]
-        dfdu[2, 2 * a + 1] = dndx[a, 0]
-        dfdu[3, 2 * a + 1] = dndx[a, 1]
+        dfdu[q, 0, 2 * a] = dndx[q, a, 0]
+        dfdu[q, 1, 2 * a] = dndx[q, a, 1]
+        dfdu[q, 2, 2 * a + 1] = dndx[q, a, 0]
+        dfdu[q, 3, 2 * a + 1] = dndx[q, a, 1]
         if axisymmetric:
-            dfdu[4, 2 * a] = shape[a] / radius
-    det_plane = f[0] * f[3] - f[1] * f[2]
+            dfdu[q, 4, 2 * a] = shape[q, a] / radius[q]
+    det_plane = f[q, 0] * f[q, 3] - f[q, 1] * f[q, 2]
     for k in range(8):
-        d_det = f[3] * dfdu[0, k] + f[0] * dfdu[3, k] - f[1] * dfdu[2, k] - f[2] * dfdu[1, k]
-        djdu[k] = f[4] * d_det + det_plane * dfdu[4, k]
-    return det_plane * f[4]
+        d_det = (f[q, 3] * dfdu[q, 0, k] + f[q, 0] * dfdu[q, 3, k] - f[q, 1] * dfdu[q, 2, k]
+                 - f[q, 2] * dfdu[q, 1, k])
+        djdu[q, k] = f[q, 4] * d_det + det_plane * dfdu[q, 4, k]
 
 
 GaussPoint = namedtuple("GaussPoint", ["jac", "alpha", "scale", "g00", "g01", "g10", "g11", "hoop"])
@@ -387,8 +396,10 @@ def _element_state(
     scratch, dtau, dfdu, djdu, work = buffers
     force, tangent, fbar, tau, be, dgamma = outputs
     for q in range(5):
-        _deformation_gradient(ue, dndx[q], shape[q], radius[q], axisymmetric, scratch[q])
-    j_centre = _gradient_derivatives(scratch[4], dndx[4], shape[4], radius[4], axisymmetric, dfdu[4], djdu[4])
+        _deformation_gradient(ue, dndx, shape, radius, q, axisymmetric, scratch)
+        if with_tangent:
+            _gradient_derivatives(scratch, dndx, shape, radius, q, axisymmetric, dfdu, djdu)
+    j_centre = _determinant(scratch, 4)
     # F-bar: rescale F (axisymmetric: all of it, cube root; plane strain: in-plane, square root) to det = J̄.
     power = 1.0 / 3.0 if axisymmetric else 0.5
     scaled = 5 if axisymmetric else 4
@@ -396,29 +407,29 @@ def _element_state(
     if with_tangent:
         tangent[:] = 0.0
     for q in range(4):
-        f = scratch[q]
-        jac = _gradient_derivatives(f, dndx[q], shape[q], radius[q], axisymmetric, dfdu[q], djdu[q])
+        jac = _determinant(scratch, q)
         alpha = (j_centre / jac) ** power
         for k in range(5):
-            fbar[q, k] = alpha * f[k] if k < scaled else f[k]
+            fbar[q, k] = alpha * scratch[q, k] if k < scaled else scratch[q, k]
         dgamma[q] = hencky_return_map(
-            fbar[q], fbar_n[q], be_n[q], ep_n[q], dt, moduli, flow, tau[q], be[q], with_tangent, dtau[q], work,
+            q, fbar, fbar_n, be_n, ep_n[q], dt, moduli, flow, tau, be, with_tangent, dtau, work,
         )
         # Virtual work ∫ σ(F̄) : ∇_x δu dv on the current configuration, dv = J dV, σ(F̄) = τ̄ / J̄.
         scale = weight[q] * jac / j_centre
-        det_plane = f[0] * f[3] - f[1] * f[2]
-        g00, g01, g10, g11 = f[3] / det_plane, -f[1] / det_plane, -f[2] / det_plane, f[0] / det_plane
-        t = tau[q]
-        hoop = 1.0 / (radius[q] * f[4]) if axisymmetric else 0.0
+        f0, f1, f2, f3, f4 = scratch[q, 0], scratch[q, 1], scratch[q, 2], scratch[q, 3], scratch[q, 4]
+        det_plane = f0 * f3 - f1 * f2
+        g00, g01, g10, g11 = f3 / det_plane, -f1 / det_plane, -f2 / det_plane, f0 / det_plane
+        t0, t1, t2, t3 = tau[q, 0], tau[q, 1], tau[q, 2], tau[q, 3]
+        hoop = 1.0 / (radius[q] * f4) if axisymmetric else 0.0
         for a in range(4):
             gx = dndx[q, a, 0] * g00 + dndx[q, a, 1] * g10
             gz = dndx[q, a, 0] * g01 + dndx[q, a, 1] * g11
-            force[2 * a] += scale * (t[0] * gx + t[1] * gz + t[3] * shape[q, a] * hoop)
-            force[2 * a + 1] += scale * (t[1] * gx + t[2] * gz)
+            force[2 * a] += scale * (t0 * gx + t1 * gz + t3 * shape[q, a] * hoop)
+            force[2 * a + 1] += scale * (t1 * gx + t2 * gz)
         if with_tangent:
             gp = GaussPoint(jac, alpha, scale, g00, g01, g10, g11, hoop)
-            _add_gauss_point_tangent(gp, f, t, dtau[q], dndx[q], shape[q], dfdu[q], djdu[q], djdu[4], j_centre,
-                                     axisymmetric, tangent)
+            _add_gauss_point_tangent(gp, scratch[q], tau[q], dtau[q], dndx[q], shape[q], dfdu[q], djdu[q], djdu[4],
+                                     j_centre, axisymmetric, tangent)
     return j_centre
 
 
