@@ -69,7 +69,7 @@ def _with_defaults(registry: Registry, name: str, kwargs: dict[str, Any]) -> dic
     return {**json.loads(json.dumps(defaults, default=str)), **kwargs}
 
 
-def _normalised(config: dict[str, Any]) -> dict[str, Any]:
+def normalised_config(config: dict[str, Any]) -> dict[str, Any]:
     """A stored or new config with its defaults filled in, so that the same dataset written out differently
     (``--mesh 20x32``, the default, or no ``--mesh``; a gain at its default or left out) compares equal."""
     try:
@@ -227,7 +227,7 @@ def _prepare_folder(out: Path, config: DatasetConfig, force: bool) -> dict[str, 
     ``force``; ``force`` then deletes this code's own files only (shards, manifest), never anything else.
     """
     # Stored with its defaults filled in, so the manifest names the FE model and mesh the rows came from.
-    fresh = {"schema_version": storage.SCHEMA_VERSION, "config": _normalised(config.to_json()), "shards": {}}
+    fresh = {"schema_version": storage.SCHEMA_VERSION, "config": normalised_config(config.to_json()), "shards": {}}
     if not out.exists():
         out.mkdir(parents=True)
         return fresh
@@ -239,7 +239,7 @@ def _prepare_folder(out: Path, config: DatasetConfig, force: bool) -> dict[str, 
         if not force:
             raise
         manifest = None
-    stored, wanted = _normalised(manifest["config"]) if manifest is not None else None, fresh["config"]
+    stored, wanted = normalised_config(manifest["config"]) if manifest is not None else None, fresh["config"]
     if manifest is not None and stored == wanted:
         return manifest
     if not force:

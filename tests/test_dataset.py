@@ -9,7 +9,7 @@ import pytest
 
 from forgerl.dataset import generate as generation
 from forgerl.dataset import storage
-from forgerl.dataset.generate import DatasetConfig, generate
+from forgerl.dataset.generate import DatasetConfig, generate, normalised_config
 from forgerl.dataset.loader import episode_arrays, load_dataset, split_by_surface_seed
 from forgerl.dataset.samplers import FAMILY_WEIGHTS, Banded, build_controller, plan_rollout
 from forgerl.episode import FAILURE_REWARD, draw_surface, run_episode
@@ -283,6 +283,20 @@ def test_one_fe_rollout_with_a_tiny_mesh(tmp_path):
     a = load_dataset(tmp_path).intervals
     assert (a["newton_iterations"] > 0).all() and (a["fe_increments"] >= 1).all()
     assert np.isfinite(a["plastic_strain"]).all() and a["contact_size_mm"][-1] > 2.5
+    # The manifest names the FE model and mesh the rows came from, not None (whose meaning a default can change).
+    kwargs = json.loads((tmp_path / storage.MANIFEST).read_text())["config"]["backend_kwargs"]
+    assert kwargs["model"] == "axisymmetric" and kwargs["mesh"] == "6x10" and kwargs["friction"] == 0.1
+
+
+def test_a_bone_fe_config_without_a_model_is_the_3d_one():
+    """The bone's default FE model is the 3D one: a config that leaves it out equals one that names it."""
+    plain = DatasetConfig(geometry="bone", episodes=1, backend="fe").to_json()
+    named = DatasetConfig(geometry="bone", episodes=1, backend="fe",
+                          backend_kwargs={"model": "3d", "mesh": "24X4X4"}).to_json()
+    section = DatasetConfig(geometry="bone", episodes=1, backend="fe", backend_kwargs={"model": "plane-strain"})
+    assert normalised_config(plain) == normalised_config(named)
+    assert normalised_config(plain)["backend_kwargs"]["mesh"] == "24x4x4"
+    assert normalised_config(section.to_json())["backend_kwargs"]["mesh"] == "96x16"
 
 
 def test_bone_rows_carry_both_group_stresses(tmp_path):

@@ -311,3 +311,26 @@ def test_an_inverted_hexahedron_is_refused() -> None:
     flipped = HexMesh(nodes=mesh.nodes, elements=mesh.elements[:, [4, 5, 6, 7, 0, 1, 2, 3]])
     with pytest.raises(InputError, match="inverted"):
         Solver3D(flipped, PERFECTLY_PLASTIC, _settings(0.1), top_z=1.0)
+
+
+@pytest.mark.slow
+def test_the_default_bone_is_3d_and_its_force_is_a_few_meganewtons() -> None:
+    """The bone's default FE model is the 1/8 3D part: over the fixed profile's whole stroke its full-part force
+    stays a few MN (the 2D section's friction hill reached ≈ 37 MN), inside the observation scale, and the
+    shaft group takes over σ once the dies land on the shaft (≈ 11.4 mm per die, SPEC §4)."""
+    from forgerl.episode import draw_surface, run_episode
+    from forgerl.process import scaled_observation
+    from forgerl.registry import make_controller
+
+    process = fe_process(BONE, mesh="12x2x2")
+    assert process.model == "3d"
+    trajectory = run_episode(process, make_controller("fixed", {}), draw_surface(BONE, 0, 1.115))
+    a = trajectory.arrays()
+    last = trajectory.measurements[-1]
+    assert last.done and a["d"][-1] == pytest.approx(BONE.stroke_mm)
+    assert 1.8e6 < a["F"][-1] < 3.0e6  # 24x4x4: 2.32 MN, 48x8x8: 2.29 MN
+    assert 0.3 < scaled_observation(last, BONE)[0] < 1.0
+    shaft = np.array([m.info["group_stress_mpa"]["shaft"] for m in trajectory.measurements[1:]])
+    base = np.array([m.info["group_stress_mpa"]["base"] for m in trajectory.measurements[1:]])
+    before, after = a["d"] < 10.5, a["d"] > 12.5
+    assert (shaft[before] < 0.7 * base[before]).all() and (shaft[after] > base[after]).mean() > 0.9

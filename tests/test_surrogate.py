@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 import torch
 
-from forgerl.dataset.generate import DatasetConfig, generate
+from forgerl.dataset.generate import DatasetConfig, generate, normalised_config
 from forgerl.episode import draw_surface, run_episode
 from forgerl.errors import InputError
 from forgerl.process import BONE, CYLINDER
 from forgerl.registry import make_controller
 from forgerl.rl.env import CompressionEnv
 from forgerl.surrogate import model as M
-from forgerl.surrogate.artifact import SCHEMA_VERSION, Surrogate, load
+from forgerl.surrogate.artifact import SCHEMA_VERSION, Surrogate, load, regenerate_command
 from forgerl.surrogate.export import interval_function
 from forgerl.surrogate.ops import NumpyOps, TorchOps
 from forgerl.surrogate.process import BatchedSurrogate, SurrogateProcess
@@ -226,3 +226,20 @@ def test_train_command_bad_input(tiny_dataset, tmp_path):
     assert (tmp_path / "file").read_text() == "x"
     assert_usage_error(run_cli("eval-surrogate", str(tmp_path / "nothing"), "--data", str(tiny_dataset)),
                        "no surrogate at")
+
+
+def test_the_regenerate_command_names_the_fe_model_and_mesh_of_its_dataset():
+    """A model's recorded command rebuilds its dataset with the FE model and mesh the rows came from, so it
+    still does after a default changes; the command parses as the CLI's."""
+    config = normalised_config(DatasetConfig(geometry="bone", episodes=80, backend="fe",
+                                             backend_kwargs={"mesh": "16x3x3"}).to_json())
+    command = regenerate_command(config, {"family": "grey", "seed": 0, "iterations": 1500})
+    assert "--backend-arg model=3d" in command and "--mesh 16x3x3" in command and "--episodes 80" in command
+    homogeneous = normalised_config(DatasetConfig(geometry="cylinder", episodes=4, backend="homogeneous").to_json())
+    assert "--backend homogeneous --backend-arg stress_factor=1.0" in regenerate_command(
+        homogeneous, {"family": "grey", "seed": 0, "iterations": 10})
+    from forgerl.cli import _commands, backend_from_args, build_parser
+
+    args = build_parser(_commands()).parse_args(command.split(" && ")[0].split()[1:])
+    backend, kwargs = backend_from_args(args)
+    assert normalised_config({**config, "backend": backend, "backend_kwargs": kwargs}) == config
