@@ -142,11 +142,11 @@ def flow_stress(strain: np.ndarray | float, strain_rate: np.ndarray | float, p: 
 
     Broadcasts like numpy: a column of strains against a row of rates gives the surface.
     """
-    e, rate = np.broadcast_arrays(np.asarray(strain, dtype=float), np.asarray(strain_rate, dtype=float))
+    rates = np.asarray(strain_rate, dtype=float)
+    e, rate = np.broadcast_arrays(np.asarray(strain, dtype=float), rates)
     _check_domain(e, rate)
     # At the rates as given, not broadcast: a surface's rates are a row, and these are functions of the rate alone.
-    peak_stress, steady_stress, peak_strain, critical_strain, steady_strain = characteristic_values(
-        np.asarray(strain_rate, dtype=float), p)
+    peak_stress, steady_stress, peak_strain, critical_strain, steady_strain = characteristic_values(rates, p)
     ratio = np.minimum(e / peak_strain, 1.0)
     # Table 2 leaves σ0 (the hardening branch the DRX fraction blends away from) open past the peak strain.
     # It is held at σ_p there (the ratio is capped at 1), so softening comes from recrystallisation alone; the
