@@ -242,6 +242,8 @@ def _prepare_folder(out: Path, config: DatasetConfig, force: bool) -> dict[str, 
     stored, wanted = normalised_config(manifest["config"]) if manifest is not None else None, fresh["config"]
     if manifest is not None and stored == wanted:
         return manifest
+    if manifest is not None and grows(stored, wanted):
+        return _grown(manifest, wanted)
     if not force:
         if manifest is not None:
             differs = sorted(k for k in wanted if stored.get(k) != wanted[k])
@@ -254,6 +256,22 @@ def _prepare_folder(out: Path, config: DatasetConfig, force: bool) -> dict[str, 
     for path in storage.own_files(out):
         path.unlink()
     return fresh
+
+
+def grows(stored: dict[str, Any], wanted: dict[str, Any]) -> bool:
+    """True where ``wanted`` is ``stored`` with more rollouts: rollout i depends on (seed, i) only, so the
+    stored rollouts are the first ones of the larger dataset."""
+    same = all(stored.get(k) == wanted[k] for k in wanted if k != "episodes")
+    return same and isinstance(stored.get("episodes"), int) and wanted["episodes"] > stored["episodes"]
+
+
+def _grown(manifest: dict[str, Any], wanted: dict[str, Any]) -> dict[str, Any]:
+    """The manifest of a dataset grown to ``wanted["episodes"]``; a last shard that was cut short by the old
+    count is dropped, to be run again whole."""
+    size, old_episodes = wanted["shard_size"], manifest["config"]["episodes"]
+    short = old_episodes // size if old_episodes % size else None
+    shards = {k: v for k, v in manifest["shards"].items() if int(k) != short}
+    return {**manifest, "config": wanted, "shards": shards}
 
 
 def generate(

@@ -109,7 +109,8 @@ def check_mesh(geometry: str, mesh: str, model: str | None = None) -> str:
                              f"and {MAX_MESH_ELEMENTS} in all")
         return f"{along}x{width}x{through}"
     if mesh.lower().count("x") == 2:
-        raise InputError(f"mesh {mesh} has three counts (a 3D mesh); it needs the 3D model (model=3d, --model 3d; the bone's default)")
+        raise InputError(f"mesh {mesh} has three counts (a 3D mesh); it needs the 3D model "
+                         "(model=3d, --model 3d; the bone's default)")
     first, second = parse_mesh_size(mesh)
     lo = MIN_MESH.get(geometry, (1, 1))
     if first < lo[0] or second < lo[1]:

@@ -1,4 +1,4 @@
-"""Subcommands of the MPC stage: ``report``."""
+"""Subcommands of the MPC stage: ``report`` and ``mpc-observability``."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from typing import Any
 
 from forgerl.cli import Command, add_backend_arguments, backend_from_args
 from forgerl.errors import InputError
+from forgerl.paths import path_option
 from forgerl.process import GEOMETRIES
 
 
@@ -55,7 +56,36 @@ def _summary(report: dict[str, Any]) -> str:
             f"{report['wall_time_s']:.1f} s\n{report['paragraph']}")
 
 
+def _configure_observability(p: argparse.ArgumentParser) -> None:
+    from forgerl.mpc.observability import ALL
+
+    p.add_argument("--data", type=path_option, required=True, metavar="DIR",
+                   help="FE dataset folder (generate-dataset)")
+    p.add_argument("--model", type=path_option, help="grey-box surrogate: a model file or train-surrogate run folder "
+                                                     "(default: the shipped one of the dataset's geometry)")
+    p.add_argument("--windows", default=f"10,40,{ALL}",
+                   help=f"comma-separated λ-fit windows in intervals, '{ALL}' for every interval (default 10,40,{ALL})")
+
+
+def _run_observability(args: argparse.Namespace) -> dict[str, Any]:
+    from forgerl.mpc.observability import observability, parse_windows
+
+    return observability(args.model, args.data, parse_windows(args.windows), progress=not args.json)
+
+
+def _observability_summary(figures: dict[str, Any]) -> str:
+    lines = [f"{figures['geometry']}: σ predicted from the measured force on {figures['plastic_intervals']} plastic "
+             f"intervals of {figures['rollouts_in_range']} rollouts ({figures['evaluated_on']}); MPC default window "
+             f"{figures['default_window']}"]
+    for name, row in figures["rows"].items():
+        lines.append(f"  {name:16s} RMSE {row['sigma_rmse_mpa']:5.2f} MPa, within ±2 MPa "
+                     f"{row['share_within_2_mpa']:.3f}, within ±5 MPa {row['share_within_5_mpa']:.3f}")
+    return "\n".join(lines)
+
+
 COMMANDS = [
+    Command("mpc-observability", "how well the MPC's λ fit predicts σ from the measured force, replayed on FE rollouts",
+            _configure_observability, _run_observability, _observability_summary),
     Command("report", "run every controller on the same surfaces and write the comparison report", _configure, _run,
             _summary)
 ]

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from forgerl.errors import InputError
-from forgerl.mpc.estimator import ESTIMATION_START_STRAIN, ModelTracker, ScaleEstimator
+from forgerl.mpc.estimator import ESTIMATION_START_STRAIN, SCALE_WINDOWS, ModelTracker, ScaleEstimator, check_window
 from forgerl.mpc.problem import MPCProblem, MPCSettings, shifted
 from forgerl.process import Geometry, Measurement, PressMeasurement
 
@@ -61,6 +61,8 @@ class MPC:
     :param max_solve_s: IPOPT wall-time limit per solve (s).
     :param exact_network: the whole network inside the NLP (slower) instead of its frozen heads.
     :param passes: solves per step with frozen heads (``forgerl.mpc.problem.MPCProblem``).
+    :param scale_window: intervals in the λ_global fit (``forgerl.mpc.estimator``); None: the geometry's
+        ``SCALE_WINDOWS`` entry.
     """
 
     privileged = False
@@ -79,12 +81,15 @@ class MPC:
         max_solve_s: float = MPCSettings.max_solve_s,
         exact_network: bool = MPCSettings.exact_network,
         passes: int = MPCSettings.passes,
+        scale_window: int | None = None,
     ) -> None:
         self.name = "privileged-mpc" if self.privileged else "mpc"
         if model is not None and model != "shipped" and not Path(model).exists():
             # Checked here, before any episode starts; the geometry is checked when the model is loaded (reset).
             raise InputError(f"no surrogate at {model} (a model file or a train-surrogate run folder is expected)")
+        check_window(scale_window, "MPC scale_window")
         self.model = model
+        self.scale_window = scale_window
         self.settings = MPCSettings(
             horizon=horizon,
             velocity_change_limit_mm_s=velocity_change_limit_mm_s,
@@ -120,7 +125,8 @@ class MPC:
         self._geometry, self._surrogate = geometry, surrogate
         self._plan = np.zeros(self.settings.horizon)
         self._seen = 1
-        self._estimator = ScaleEstimator()
+        window = self.scale_window if self.scale_window is not None else SCALE_WINDOWS[geometry.name]
+        self._estimator = ScaleEstimator(window)
         self._offset_mpa = 0.0
         self._solve_times_s: list[float] = []
         self._fallbacks = 0

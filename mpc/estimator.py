@@ -14,10 +14,18 @@ scale is closed-form:
 
 (``ScaleEstimator``). Intervals below a global strain of ``ESTIMATION_START_STRAIN`` are left out: in the elastic
 rise the force is set by the elastic modulus, not the flow stress, and a fit there would be biased low. Until
-``MIN_SAMPLES`` plastic intervals are in, λ̂ is the prior, the top of the training range (1.28). The window
-follows the surface's roughness along the stroke (the layers move the local level by up to ± 10 %), which is
-the scale the next intervals will see; it also absorbs a systematic force error of the surrogate, which is why
-the error against the true λ_global is reported (``forgerl.rl.metrics``), not assumed zero.
+``MIN_SAMPLES`` plastic intervals are in, λ̂ is the prior, the top of the training range (1.28). It also absorbs
+a systematic force error of the surrogate, which is why the error against the true λ_global is reported
+(``forgerl.rl.metrics``), not assumed zero.
+
+The window W is per geometry (``SCALE_WINDOWS``). On the cylinder a short window follows the surface's roughness
+along the stroke (the layers move the local level by up to ± 10 %), and the measured element sits where the force
+comes from. On the bone it does not: the force integrates bases and shaft at strains up to twice the measured
+group's, so the roughness the force sees in the last seconds is not the one σ sees, and a short window only
+passes that mismatch on to σ. Replayed on held-out FE rollouts of the 3D bone (the MPC's prediction of σ from
+λ̂ and the measured die history, in-range surfaces, plastic intervals), the share within ± 2 MPa is 0.79 with
+W = 10, 0.84 with 40 and 0.87 with every interval so far; knowing λ_global exactly gives 0.77 and the true
+surface 0.98: the rest is roughness that the force does not tell (``forgerl mpc-observability``).
 """
 
 from __future__ import annotations
@@ -26,6 +34,8 @@ from collections import deque
 from typing import Any
 
 import numpy as np
+
+from forgerl.errors import InputError
 
 PRIOR_SCALE = 1.28
 """λ̂ before any plastic interval is measured: the top of the training range 0.95 … 1.28. The fit starts near the
@@ -39,19 +49,26 @@ ESTIMATION_START_STRAIN = 0.02
 MIN_SAMPLES = 3
 """Plastic intervals needed before λ̂ leaves the prior."""
 
-WINDOW = 10
-"""W, intervals of the moving window (10 s: a tenth of the shortest episode, far below the roughness layers'
-correlation along the stroke)."""
+SCALE_WINDOWS: dict[str, int | None] = {"cylinder": 10, "bone": None}
+"""W per geometry, intervals in the fit (module docstring); None: every plastic interval so far. The cylinder's
+10 s are a tenth of its shortest episode, far below the roughness layers' correlation along the stroke."""
+
+
+def check_window(window: int | None, name: str) -> None:
+    """A fit window must hold ``MIN_SAMPLES`` intervals, or λ̂ would stay at the prior for ever."""
+    if window is not None and not (isinstance(window, int) and window >= MIN_SAMPLES):
+        raise InputError(f"{name} {window!r} is not allowed; it must be an integer ≥ {MIN_SAMPLES} (intervals)")
 
 
 class ScaleEstimator:
     """Moving-horizon least-squares estimate of the table scale (module docstring).
 
-    :param window: W, intervals in the fit.
+    :param window: W, intervals in the fit; None: every interval added.
     :param prior: λ̂ until ``MIN_SAMPLES`` intervals are in.
     """
 
-    def __init__(self, window: int = WINDOW, prior: float = PRIOR_SCALE) -> None:
+    def __init__(self, window: int | None, prior: float = PRIOR_SCALE) -> None:
+        check_window(window, "window")
         self.prior = prior
         self._pairs: deque[tuple[float, float]] = deque(maxlen=window)
 

@@ -36,7 +36,7 @@ REPORT_CONTROLLERS = ("constant-rate", "fixed", "pid", "ddpg", "mpc", "privilege
 ARTIFACT_ARGUMENTS = {"mpc": "model", "privileged-mpc": "model", "ddpg": "agent"}
 """Controllers that load a learned file, and the argument naming it: their cache key holds the file's hash."""
 
-CACHE_VERSION = 2
+CACHE_VERSION = 3
 """Bumped when what an episode record holds changes, so old cache files are not read as new ones."""
 
 STRESS_TIME_S = 100.0

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from forgerl.dataset.generate import grows, normalised_config
 from forgerl.errors import InputError
 from forgerl.files import write_atomically
 from forgerl.locks import folder_lock
@@ -39,7 +40,7 @@ def _check_out(out: Path, force: bool) -> None:
         raise InputError(f"--out {out} holds a surrogate run already; pass --force to replace it")
 
 
-def _intervals_with_progress(dataset: Any, geometry: Any, ids: list[int], label: str, progress: bool) -> D.Intervals:
+def intervals_with_progress(dataset: Any, geometry: Any, ids: list[int], label: str, progress: bool) -> D.Intervals:
     """Intervals of these rollouts, a progress bar over the surface redraws (the slow part)."""
     chunks = [ids[i : i + 10] for i in range(0, len(ids), 10)]
     parts = [D.intervals(dataset, geometry, chunk) for chunk in tqdm(chunks, desc=label, disable=not progress)]
@@ -54,8 +55,8 @@ def train_run(
     _check_out(out, force)
     start = time.perf_counter()
     train_ids, held_ids = D.split(dataset, settings.seed)
-    train = _intervals_with_progress(dataset, geometry, train_ids, "surfaces (train)", progress)
-    held = _intervals_with_progress(dataset, geometry, held_ids, "surfaces (held out)", progress)
+    train = intervals_with_progress(dataset, geometry, train_ids, "surfaces (train)", progress)
+    held = intervals_with_progress(dataset, geometry, held_ids, "surfaces (held out)", progress)
     prepared = time.perf_counter() - start
     structure = structure_for(geometry, settings)
     weights, losses, fit_time = fit(structure, train, settings, progress=progress)
@@ -109,6 +110,25 @@ def _write_losses(path: Path, losses: list[float]) -> None:
     write_atomically(path, lambda tmp: tmp.write_text(buffer.getvalue()))
 
 
+def unseen_rollouts(surrogate: Surrogate, dataset: Any, data: Path) -> tuple[list[int], str]:
+    """The rollouts of the dataset in ``data`` that the model never trained on, and which they are: the held-out
+    split on its own dataset; the split and every rollout added since on a grown one
+    (``forgerl.dataset.generate.grows``); every rollout on any other dataset of the same geometry."""
+    everything = [r["rollout_id"] for r in dataset.rollouts]
+    record = surrogate.meta.get("dataset")
+    if record is None:  # a model built in code, trained on no dataset
+        return everything, "every rollout (the model names no dataset)"
+    held = list(record["held_out_ids"])
+    if D.dataset_hash(data) == surrogate.dataset_hash:
+        return held, "held-out split"
+    trained = normalised_config(record["config"])
+    if grows(trained, normalised_config(dataset.config)):
+        added = [r["rollout_id"] for r in dataset.rollouts if r["rollout_id"] >= trained["episodes"]]
+        kept = [r["rollout_id"] for r in dataset.rollouts if r["rollout_id"] in set(held)]
+        return kept + added, "held-out split and the rollouts added since (a grown dataset)"
+    return everything, "every rollout (another dataset)"
+
+
 def evaluate_run(
     model: Path,
     data: Path,
@@ -126,9 +146,8 @@ def evaluate_run(
     dataset, geometry = D.load(data)
     surrogate = load(model, geometry.name)
     check_output_folder(plot, "--plot")
-    same = D.dataset_hash(data) == surrogate.dataset_hash
-    ids = surrogate.meta["dataset"]["held_out_ids"] if same else [r["rollout_id"] for r in dataset.rollouts]
-    held = _intervals_with_progress(dataset, geometry, ids, "surfaces", progress)
+    ids, evaluated_on = unseen_rollouts(surrogate, dataset, data)
+    held = intervals_with_progress(dataset, geometry, ids, "surfaces", progress)
     prediction = E.open_loop(surrogate, held)
     errors = E.error_table(held, prediction)
     step = E.error_table(held, E.one_step(surrogate, held))
@@ -136,7 +155,7 @@ def evaluate_run(
         "geometry": geometry.name,
         "family": surrogate.family,
         "model": str(model),
-        "evaluated_on": "held-out split" if same else "every rollout (another dataset)",
+        "evaluated_on": evaluated_on,
         "open_loop": {k: errors[k] for k in ("all", "in_range", "out_of_range", "per_family")},
         "one_step": {k: step[k] for k in ("all", "in_range", "out_of_range", "per_family")},
         "out_of_distribution_share": float(np.mean(prediction["ood"])),

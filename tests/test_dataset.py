@@ -198,12 +198,22 @@ def test_config_mismatch_is_refused_unless_forced(tmp_path):
     args = ("generate-dataset", "--geometry", "cylinder", "--backend", "homogeneous", "--out", str(tmp_path))
     run_json(*args, "--episodes", "2")
     before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
-    assert_usage_error(run_cli(*args, "--episodes", "3", "--json"), "another config (differs in: episodes)")
+    assert_usage_error(run_cli(*args, "--episodes", "1", "--json"), "another config (differs in: episodes)")
+    assert_usage_error(run_cli(*args, "--episodes", "2", "--seed", "1"), "another config (differs in: seed)")
     assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before  # nothing lost
     again = run_json(*args, "--episodes", "2")  # the same command resumes: nothing left to run
     assert again["rollouts_run"] == 0 and again["shards_resumed"] == 2  # two rollouts: shards of one
-    forced = run_json(*args, "--episodes", "3", "--force")
-    assert forced["rollouts_run"] == 3 and load_dataset(tmp_path).config["episodes"] == 3
+    forced = run_json(*args, "--episodes", "1", "--force")
+    assert forced["rollouts_run"] == 1 and load_dataset(tmp_path).config["episodes"] == 1
+
+
+def test_a_dataset_grows_to_the_same_rows_as_one_made_at_its_new_size(reference, tmp_path):
+    """Three rollouts in shards of two leave a short last shard: growing to four reruns it whole."""
+    generate(_config(3), tmp_path, progress=False)
+    figures = generate(_config(4), tmp_path, progress=False)
+    assert figures["shards_resumed"] == 1 and figures["rollouts_run"] == 2
+    assert load_dataset(tmp_path).config["episodes"] == 4
+    assert _content(tmp_path) == _content(reference[0])
 
 
 def test_dataset_info_counts_coverage_and_plot(reference, tmp_path):

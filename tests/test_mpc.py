@@ -1,12 +1,16 @@
 """The MPC: band on the homogeneous process, the λ estimator, the fallback path, the privileged hook, bad input."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
+from forgerl.dataset.generate import DatasetConfig, generate
 from forgerl.episode import draw_surface, run_episode
 from forgerl.errors import InputError
 from forgerl.material.surface import base_surface
 from forgerl.mpc.estimator import PRIOR_SCALE, ScaleEstimator
+from forgerl.mpc.observability import observability
 from forgerl.process import CYLINDER
 from forgerl.registry import make_controller, make_process
 from forgerl.rl.metrics import episode_metrics
@@ -66,6 +70,10 @@ def test_scale_estimator_is_the_least_squares_fit():
         estimator.add(measured, model)
     # Only the last three pairs are in the window.
     assert estimator.estimate == pytest.approx((1 + 24 * 20 + 36 * 30) / (1 + 400 + 900))
+    unbounded = ScaleEstimator(window=None)
+    for measured, model in ((10.0, 9.0), (1.0, 1.0), (24.0, 20.0), (36.0, 30.0)):
+        unbounded.add(measured, model)
+    assert unbounded.estimate == pytest.approx((90 + 1 + 24 * 20 + 36 * 30) / (81 + 1 + 400 + 900))
 
 
 def test_privileged_mpc_beats_the_privileged_pid_on_the_homogeneous_cylinder(model_path):
@@ -147,7 +155,8 @@ def test_only_privileged_controllers_see_the_surface():
 @pytest.mark.parametrize(
     ("argument", "fragment"),
     [("horizon=0", "horizon"), ("velocity_change_limit_mm_s=-0.001", "velocity_change_limit_mm_s"),
-     ("min_velocity_mm_s=-1", "min_velocity_mm_s"), ("progress_weight=-1", "progress_weight")],
+     ("min_velocity_mm_s=-1", "min_velocity_mm_s"), ("progress_weight=-1", "progress_weight"),
+     ("scale_window=0", "scale_window"), ("scale_window=2", "integer ≥ 3")],
 )
 def test_bad_mpc_settings_are_one_line_and_exit_2(argument, fragment):
     result = run_cli("evaluate", "--geometry", "cylinder", "--controller", "mpc", "--backend", "homogeneous",
@@ -244,3 +253,23 @@ def test_report_ddpg_key_follows_the_agent_file_not_its_path(tmp_path):
     assert key(str(tmp_path / "other.zip"))[1] == key(None)[1]  # rows without a learned file do not change
     tasks = report_tasks("cylinder", ["ddpg"], [(7, 1.1)], "homogeneous", {}, None, str(tmp_path / "copy.zip"))
     assert tasks["ddpg"][0].evaluation.controller_kwargs == {"agent": str(tmp_path / "copy.zip")}
+
+
+def test_observability_on_the_homogeneous_cylinder_tracks_the_roughness_with_a_short_window(tmp_path, model_path):
+    """In homogeneous compression the force and σ read the same material point, so the force's scale of the last
+    intervals is the roughness σ meets next: a short window beats both the true λ_global and the whole history,
+    and the model on the true surface is exact up to its table interpolation."""
+    data = tmp_path / "data"
+    generate(DatasetConfig(geometry="cylinder", episodes=8, backend="homogeneous", shard_size=4), data, progress=False)
+    figures = observability(Path(model_path), data, [3, None], progress=False)
+    rows = figures["rows"]
+    assert figures["evaluated_on"].startswith("every rollout") and figures["rollouts_in_range"] >= 2
+    assert rows["true surface"]["sigma_rmse_mpa"] <= 0.1
+    assert rows["window 3"]["share_within_2_mpa"] >= 0.99
+    assert rows["window 3"]["sigma_rmse_mpa"] < 0.5 * rows["window all"]["sigma_rmse_mpa"]
+    assert rows["window 3"]["sigma_rmse_mpa"] < 0.5 * rows["λ_global known"]["sigma_rmse_mpa"]
+
+
+@pytest.mark.parametrize("windows", ["2", "10,x", ","])
+def test_bad_observability_windows_are_one_line(tmp_path, windows):
+    assert_usage_error(run_cli("mpc-observability", "--data", str(tmp_path), "--windows", windows), "--windows")
