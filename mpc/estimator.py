@@ -53,6 +53,15 @@ SCALE_WINDOWS: dict[str, int | None] = {"cylinder": 10, "bone": None}
 """W per geometry, intervals in the fit (module docstring); None: every plastic interval so far. The cylinder's
 10 s are a tenth of its shortest episode, far below the roughness layers' correlation along the stroke."""
 
+DEFAULT_WINDOW = 10
+"""W of a geometry that ``SCALE_WINDOWS`` does not list (a plugged-in one): the cylinder's, until
+``forgerl mpc-observability`` on its FE rollouts says otherwise."""
+
+
+def window_for(geometry_name: str) -> int | None:
+    """The geometry's W (``SCALE_WINDOWS``, else ``DEFAULT_WINDOW``)."""
+    return SCALE_WINDOWS.get(geometry_name, DEFAULT_WINDOW)
+
 
 def check_window(window: int | None, name: str) -> None:
     """A fit window must hold ``MIN_SAMPLES`` intervals, or λ̂ would stay at the prior for ever."""

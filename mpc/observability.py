@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from forgerl.errors import InputError
-from forgerl.mpc.estimator import ESTIMATION_START_STRAIN, MIN_SAMPLES, PRIOR_SCALE, SCALE_WINDOWS, ScaleEstimator
+from forgerl.mpc.estimator import ESTIMATION_START_STRAIN, MIN_SAMPLES, PRIOR_SCALE, ScaleEstimator, window_for
 from forgerl.rl.metrics import PLASTIC_STRAIN
 
 ALL = "all"
@@ -114,7 +114,7 @@ def observability(
             scale[piece] = replayed_scale(iv.force[piece], unit["force"][piece],
                                           end_strain[piece] >= ESTIMATION_START_STRAIN, window)
         rows[f"window {ALL if window is None else window}"] = scale * unit["sigma"]
-    default = SCALE_WINDOWS[geometry.name]
+    default = window_for(geometry.name)
     return {
         "geometry": geometry.name,
         "model": str(model) if model is not None else "shipped",
