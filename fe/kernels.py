@@ -504,6 +504,68 @@ def assemble_triplets(
         out[unit[i]] = 1.0
 
 
+BAND_PIVOT_RTOL = 1e-6
+"""Smallest ratio of a pivot of ``band_lu_solve`` to its matrix diagonal entry: below it the elimination has
+cancelled most of the diagonal, and the caller solves again with row pivoting. The tangents of this project's
+2D meshes stay above 0.09 (an element-dominated, nearly symmetric positive-definite matrix), where LU without
+pivoting has no growth (max |U| / max |A| ≤ 1.04 over a cylinder and a bone episode)."""
+
+
+@njit(cache=True)
+def band_lu_solve(band: np.ndarray, bandwidth: int, x: np.ndarray) -> bool:
+    """Solve A x = b in place by LU without row pivoting; False (x then undefined) at a pivot that is not
+    finite or is below ``BAND_PIVOT_RTOL`` of its diagonal entry.
+
+    :param band: A (n × n, half-bandwidth k) as LAPACK's band storage without the pivoting rows, (2k + 1, n)
+        Fortran-ordered, A[i, j] at band[k + i − j, j]; overwritten by the factors.
+    :param x: b (n,) on entry, the solution on return.
+    Why not LAPACK's dgbtrf: partial pivoting swaps rows in most of this project's tangents (up to 135 of
+    1,386 on the cylinder), which doubles the upper band of U and the work, and its blocked code has much
+    overhead at k ≈ 45; this elimination is 2–3× faster on the cylinder's matrix. Its inner loops index with
+    unsigned integers: Numba's wrap-around test of negative indices otherwise keeps LLVM from vectorising them.
+    """
+    k = bandwidth
+    n = band.shape[1]
+    ld = 2 * k + 1
+    flat = band.T.ravel()  # a view: band is Fortran-ordered, so a column of the band is contiguous
+    diagonal = np.empty(n)
+    for c in range(n):
+        diagonal[c] = flat[c * ld + k]
+    multipliers = np.empty(k)
+    for c in range(n):
+        pivot_at = c * ld + k
+        pivot = flat[pivot_at]
+        if not (math.isfinite(pivot) and abs(pivot) >= BAND_PIVOT_RTOL * abs(diagonal[c]) and pivot != 0.0):
+            return False
+        rows = min(k, n - 1 - c)
+        for i in range(rows):
+            flat[pivot_at + 1 + i] /= pivot
+            multipliers[i] = flat[pivot_at + 1 + i]
+        for j in range(1, rows + 1):
+            # Row c of column c + j, then the rows below it that column c's multipliers update.
+            above = np.uint64((c + j) * ld + k - j)
+            factor = flat[above]
+            if factor != 0.0:
+                for i in range(np.uint64(rows)):
+                    flat[above + np.uint64(1) + i] -= multipliers[i] * factor
+    for c in range(n):
+        value = x[c]
+        if value != 0.0:
+            start = np.uint64(c * ld + k + 1)
+            below = np.uint64(c + 1)
+            for i in range(np.uint64(min(k, n - 1 - c))):
+                x[below + i] -= flat[start + i] * value
+    for c in range(n - 1, -1, -1):
+        x[c] /= flat[c * ld + k]
+        value = x[c]
+        rows = min(k, c)
+        start = np.uint64(c * ld + k - rows)
+        above = np.uint64(c - rows)
+        for i in range(np.uint64(rows)):
+            x[above + i] -= flat[start + i] * value
+    return True
+
+
 @njit(cache=True)
 def contact_forces(
     nodes: np.ndarray,

@@ -197,9 +197,12 @@ class TripletPattern:
         self._slots = (self.inverse, np.flatnonzero(self.zero), self.unit)
         """Where each triplet adds, which entries are zeroed and which set to 1, in the assembled storage."""
 
-    def _assemble(self, out: np.ndarray, element_tangents: np.ndarray, contact_tangents: np.ndarray) -> None:
-        """Write the assembled entries into the flat storage ``out`` at the positions of ``_slots``."""
-        kernels.assemble_triplets(out, *self._slots, element_tangents.ravel(), contact_tangents.ravel())
+    def _assemble(self, out: np.ndarray, element_tangents: np.ndarray, contact_tangents: np.ndarray,
+                  slots: tuple | None = None) -> None:
+        """Write the assembled entries into the flat storage ``out`` at the positions of ``slots`` (default
+        ``_slots``)."""
+        kernels.assemble_triplets(out, *(self._slots if slots is None else slots), element_tangents.ravel(),
+                                  contact_tangents.ravel())
 
     def values(self, element_tangents: np.ndarray, contact_tangents: np.ndarray) -> np.ndarray:
         """Assembled matrix entries, one per distinct (row, column) of the pattern, column-major."""
@@ -211,12 +214,12 @@ class TripletPattern:
 class SparsePattern(TripletPattern):
     """Pattern of the global tangent, its assembly and its banded LU solve (fixed dofs as identity rows/cols).
 
-    Triplets: 64 per element, then 4 per surface node (the contact 2×2 blocks), in that order. The solve is
-    LAPACK's banded LU (dgbtrf/dgbtrs) in the node numbering or its reverse Cuthill–McKee permutation,
-    whichever has the smaller bandwidth: the structured meshes of this project have bandwidths of 20–50 dofs,
-    where the banded LU is ~4× faster than SciPy's SuperLU (1.0 ms against 4 ms for the 20×32 cylinder). The
-    triplets are added straight into the band storage, which is Fortran-ordered so that LAPACK factorises it
-    in place instead of copying it.
+    Triplets: 64 per element, then 4 per surface node (the contact 2×2 blocks), in that order. The solve is a
+    banded LU in the node numbering or its reverse Cuthill–McKee permutation, whichever has the smaller
+    bandwidth: the structured meshes of this project have bandwidths of 20–50 dofs, where a banded LU is ~4×
+    faster than SciPy's SuperLU. The triplets are added straight into the band storage of
+    ``kernels.band_lu_solve`` (LU without pivoting, see there), which factorises it in place; where that
+    meets a pivot it does not accept, the matrix is assembled again for LAPACK's pivoting dgbtrf/dgbtrs.
     """
 
     def __init__(self, mesh: Mesh, fixed: np.ndarray) -> None:
@@ -228,10 +231,15 @@ class SparsePattern(TripletPattern):
         position = np.empty(n, np.int64)
         position[self.order] = np.arange(n)
         r, c = position[row_u], position[col_u]
-        self.bandwidth = int(np.abs(r - c).max())
-        self._band = np.zeros((3 * self.bandwidth + 1, n), order="F")
-        band_index = np.ravel_multi_index((2 * self.bandwidth + r - c, c), self._band.shape, order="F")
-        self._slots = tuple(band_index[slot] for slot in self._slots)
+        k = self.bandwidth = int(np.abs(r - c).max())
+        self._band = np.zeros((2 * k + 1, n), order="F")
+        # LAPACK's storage has k more rows on top for the fill-in of row interchanges.
+        self._pivoting_shape = (3 * k + 1, n)
+        triplet_slots = self._slots
+        self._slots, self._pivoting_slots = (
+            tuple(np.ravel_multi_index((top + r - c, c), shape, order="F")[slot] for slot in triplet_slots)
+            for top, shape in ((k, self._band.shape), (2 * k, self._pivoting_shape))
+        )
 
     def _narrowest_ordering(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
         """New-to-old dof permutation: identity or reverse Cuthill–McKee, whichever has the smaller bandwidth."""
@@ -243,13 +251,17 @@ class SparsePattern(TripletPattern):
         return rcm if np.abs(position[rows] - position[cols]).max() < np.abs(rows - cols).max() else natural
 
     def solve(self, element_tangents: np.ndarray, contact_tangents: np.ndarray, rhs: np.ndarray) -> np.ndarray | None:
-        """Solution of K x = rhs by banded LU with partial pivoting; None when K is singular."""
+        """Solution of K x = rhs by banded LU (with partial pivoting where needed); None when K is singular."""
         self._assemble(self._band.ravel(order="F"), element_tangents, contact_tangents)
         k = self.bandwidth
-        lu, pivots, info = lapack.dgbtrf(self._band, k, k, overwrite_ab=True)
-        if info != 0:
-            return None
-        x, info = lapack.dgbtrs(lu, k, k, rhs[self.order], pivots)
+        x = rhs[self.order]
+        if not kernels.band_lu_solve(self._band, k, x):
+            band = np.zeros(self._pivoting_shape, order="F")
+            self._assemble(band.ravel(order="F"), element_tangents, contact_tangents, self._pivoting_slots)
+            lu, pivots, info = lapack.dgbtrf(band, k, k, overwrite_ab=True)
+            if info != 0:
+                return None
+            x, info = lapack.dgbtrs(lu, k, k, rhs[self.order], pivots)
         solution = np.empty(self.n)
         solution[self.order] = x
         return solution
