@@ -136,12 +136,13 @@ def _product_3x3(a: np.ndarray, b: np.ndarray, out: np.ndarray, transpose_b: boo
 
 @njit(cache=True, inline="always")
 def hencky_return_map_3d(
-    f: np.ndarray, f_n: np.ndarray, be_n: np.ndarray, ep_n: float, dt: float, moduli: tuple, flow: tuple,
-    tau: np.ndarray, be: np.ndarray, with_tangent: bool, dtau: np.ndarray, work: np.ndarray,
+    f: np.ndarray, f_n: np.ndarray, be_n: np.ndarray, ep_n: float, guess: float, dt: float, moduli: tuple,
+    flow: tuple, tau: np.ndarray, be: np.ndarray, with_tangent: bool, dtau: np.ndarray, work: np.ndarray,
 ) -> float:
     """Exponential-map J2 return at one Gauss point in 3D; writes Kirchhoff τ and b_e (Voigt), returns Δγ.
 
     :param f: F̄ at t_{n+1} (row-major 9); f_n the one at t_n; be_n the elastic b_e at t_n (Voigt 6).
+    :param ep_n: ε̄p at t_n; guess: a first guess of Δγ (``forgerl.fe.kernels._plastic_multiplier``).
     :param dt: increment length (s), for the plastic strain rate Δγ/dt.
     :param moduli: (bulk modulus K, shear modulus G) in MPa; flow: the yield table (``yield_stress``).
     :param with_tangent: also write dtau (6, 9) = ∂τ/∂F̄, the consistent material tangent.
@@ -177,7 +178,7 @@ def hencky_return_map_3d(
     dev = work[7, :3]
     for i in range(3):
         dev[i] = eps[i] - vol / 3.0
-    q_trial, dgamma, scale = radial_return(dev, ep_n, dt, shear, flow)
+    q_trial, dgamma, scale, hardening = radial_return(dev, ep_n, guess, dt, shear, flow)
     tp = work[7, 3:6]
     bp = work[7, 6:9]
     for i in range(3):
@@ -188,20 +189,20 @@ def hencky_return_map_3d(
         tau[c] = vec[i, 0] * vec[j, 0] * tp[0] + vec[i, 1] * vec[j, 1] * tp[1] + vec[i, 2] * vec[j, 2] * tp[2]
         be[c] = vec[i, 0] * vec[j, 0] * bp[0] + vec[i, 1] * vec[j, 1] * bp[1] + vec[i, 2] * vec[j, 2] * bp[2]
     if with_tangent:
-        _tangent_3d(lam, vec, dev, dgamma, q_trial, scale, ep_n, dt, moduli, flow, finv_n, bn, dfm, dtau, work)
+        _tangent_3d(lam, vec, dev, dgamma, q_trial, scale, hardening, moduli, finv_n, bn, dfm, dtau, work)
     return dgamma
 
 
 @njit(cache=True, inline="always")
 def _tangent_3d(
-    lam: np.ndarray, vec: np.ndarray, dev: np.ndarray, dgamma: float, q_trial: float, scale: float, ep_n: float,
-    dt: float, moduli: tuple, flow: tuple, finv_n: np.ndarray, bn: np.ndarray, dfm: np.ndarray,
-    dtau: np.ndarray, work: np.ndarray,
+    lam: np.ndarray, vec: np.ndarray, dev: np.ndarray, dgamma: float, q_trial: float, scale: float,
+    hardening: float, moduli: tuple, finv_n: np.ndarray, bn: np.ndarray, dfm: np.ndarray, dtau: np.ndarray,
+    work: np.ndarray,
 ) -> None:
     """dtau (6, 9) = ∂τ/∂F̄ in the eigenbasis of b_e,trial (module docstring)."""
     shear = moduli[1]
     d = work[8, :9].reshape((3, 3))
-    _principal_tangent(dev, dgamma, q_trial, ep_n, dt, moduli, flow, d)
+    _principal_tangent(dev, dgamma, q_trial, hardening, moduli, d)
     for j in range(3):
         for i in range(3):
             d[i, j] /= 2.0 * lam[j]
@@ -254,11 +255,12 @@ def _hex_element(
 
     :param ue: nodal displacements (8, 3) mm; dndx (9, 8, 3) reference gradients at the 8 Gauss points and
         the centre; weight (8,) Gauss weight × reference Jacobian.
-    :param committed: F̄ (8, 9), b_e (8, 6), ε̄p (8,) at t_n.
+    :param committed: F̄ (8, 9), b_e (8, 6), ε̄p (8,) at t_n and the last increment's ε̄̇p (8,) in 1/s (times
+        dt, the return map's first guess of Δγ).
     :param buffers: f (9, 9), finv (9,), g (9, 8, 3), dtau (6, 9), work (12, 9), tg (8, 3), pvec (6,), J (9,).
     :param outputs: force (24,), tangent (24, 24), trial F̄ (8, 9), τ (8, 6), b_e (8, 6), Δγ (8,).
     """
-    fbar_n, be_n, ep_n = committed
+    fbar_n, be_n, ep_n, rate_n = committed
     fq, finv, g, dtau, work, tg, pvec, jac = buffers
     force, tangent, fbar, tau, be, dgamma = outputs
     for q in range(9):
@@ -286,8 +288,8 @@ def _hex_element(
         alpha = (j0 / jac[q]) ** (1.0 / 3.0)
         for k in range(9):
             fbar[q, k] = alpha * fq[q, k]
-        dgamma[q] = hencky_return_map_3d(fbar[q], fbar_n[q], be_n[q], ep_n[q], dt, moduli, flow, tau[q], be[q],
-                                         with_tangent, dtau, work)
+        dgamma[q] = hencky_return_map_3d(fbar[q], fbar_n[q], be_n[q], ep_n[q], rate_n[q] * dt, dt, moduli, flow,
+                                         tau[q], be[q], with_tangent, dtau, work)
         s = weight[q] * jac[q] / j0
         t = tau[q]
         for a in range(8):
@@ -338,12 +340,12 @@ def hex_forces_tangents(
     """Element internal forces (m, 24), consistent tangents (m, 24, 24) and trial Gauss-point states.
 
     :param reference: (dndx (m, 9, 8, 3), weight (m, 8)) from ``forgerl.fe.solver3d.hex_reference_geometry``.
-    :param committed: F̄ (m, 8, 9), b_e (m, 8, 6), ε̄p (m, 8) at t_n.
+    :param committed: F̄ (m, 8, 9), b_e (m, 8, 6), ε̄p (m, 8), ε̄̇p (m, 8) in 1/s at t_n.
     :param trial: outputs F̄ (m, 8, 9), τ (m, 8, 6), b_e (m, 8, 6), Δγ (m, 8), J̄ (m,).
     Returns False when some element has no finite state (inverted), so the caller can cut the step back.
     """
     dndx, weight = reference
-    fbar_n, be_n, ep_n = committed
+    fbar_n, be_n, ep_n, rate_n = committed
     fbar, tau, be, dgamma, j_centre = trial
     ue = np.empty((8, 3))
     buffers = (np.empty((9, 9)), np.empty(9), np.empty((9, 8, 3)), np.empty((6, 9)), np.empty((12, 9)),
@@ -354,8 +356,8 @@ def hex_forces_tangents(
             n = elements[e, a]
             ue[a, 0], ue[a, 1], ue[a, 2] = u[3 * n], u[3 * n + 1], u[3 * n + 2]
         j_centre[e] = _hex_element(
-            ue, dndx[e], weight[e], (fbar_n[e], be_n[e], ep_n[e]), dt, moduli, flow, with_tangent, buffers,
-            (force[e], tangent[e], fbar[e], tau[e], be[e], dgamma[e]),
+            ue, dndx[e], weight[e], (fbar_n[e], be_n[e], ep_n[e], rate_n[e]), dt, moduli, flow, with_tangent,
+            buffers, (force[e], tangent[e], fbar[e], tau[e], be[e], dgamma[e]),
         )
         finite = j_centre[e] > 0.0
         for k in range(24):

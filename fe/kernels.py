@@ -41,20 +41,25 @@ RETURN_MAP_RTOL = 1e-13
 
 @njit(cache=True, inline="always")
 def _plastic_multiplier(
-    q_trial: float, ep_n: float, dt: float, shear: float, flow: tuple
-) -> float:
-    """Δγ solving q_trial − 3GΔγ − σ_y(ε̄p_n + Δγ, log10(Δγ/dt)) = 0 by bracketed Newton (Φ(0) > 0 assumed)."""
+    q_trial: float, sig0: float, ep_n: float, guess: float, dt: float, shear: float, flow: tuple
+) -> tuple[float, float]:
+    """Δγ solving q_trial − 3GΔγ − σ_y(ε̄p_n + Δγ, log10(Δγ/dt)) = 0 by bracketed Newton, where
+    Φ(0) = q_trial − sig0 > 0, and the hardening modulus H (MPa) of ``_principal_tangent`` at that Δγ.
+
+    It starts from ``guess`` when that lies in the bracket: the last increment's Δγ rescaled to this dt is
+    within ~0.1 % of the root and needs 3 yield-table evaluations, against 4–5 from the rate-independent
+    estimate (q_trial − sig0) / 3G, which the first increment and a guess outside the bracket start from.
+    """
     r0 = flow[2]
+    log10_dt = math.log10(dt)
     lo, hi = 0.0, q_trial / (3.0 * shear)
-    sig0, _, _ = yield_stress(ep_n, r0, flow)
-    x = max(q_trial - sig0, 0.0) / (3.0 * shear)
+    x = guess if 0.0 < guess < hi else (q_trial - sig0) / (3.0 * shear)
     for _ in range(100):
-        rate = x / dt
-        log_rate = math.log10(rate) if rate > 0.0 else r0 - 1.0
+        log_rate = math.log10(x) - log10_dt if x > 0.0 else r0 - 1.0
         sig, h_e, h_r = yield_stress(ep_n + x, log_rate, flow)
         phi = q_trial - 3.0 * shear * x - sig
         if abs(phi) <= RETURN_MAP_RTOL * q_trial:
-            return x
+            break
         if phi > 0.0:
             lo = x
         else:
@@ -63,22 +68,29 @@ def _plastic_multiplier(
         step = x - phi / slope
         x = step if lo < step < hi else 0.5 * (lo + hi)
         if hi - lo <= 1e-17 * (1.0 + hi):
-            return x
-    return x
+            # The bracket has closed on a kink of the table: the derivatives at the x returned.
+            _, h_e, h_r = yield_stress(ep_n + x, math.log10(x) - log10_dt if x > 0.0 else r0 - 1.0, flow)
+            break
+    return x, (h_e + h_r / (LN10 * x) if x > 0.0 else h_e)
 
 
 @njit(cache=True, inline="always")
-def radial_return(dev: np.ndarray, ep_n: float, dt: float, shear: float, flow: tuple) -> tuple[float, float, float]:
+def radial_return(
+    dev: np.ndarray, ep_n: float, guess: float, dt: float, shear: float, flow: tuple
+) -> tuple[float, float, float, float]:
     """The radial return on the trial deviatoric principal log strains dev (3,): the trial von Mises stress
-    q = 2G·√(3/2)|dev| (MPa), Δγ (0 when elastic) and the factor 1 − 3GΔγ/q on the deviator."""
+    q = 2G·√(3/2)|dev| (MPa), Δγ (0 when elastic), the factor 1 − 3GΔγ/q on the deviator and the hardening
+    modulus H = ∂σ_y/∂ε̄p + ∂σ_y/∂log10(ε̄̇p) / (ln10 Δγ) at the returned state (MPa; 0 when elastic), since
+    ε̄̇p = Δγ/dt. ``guess``: a first guess of Δγ (see ``_plastic_multiplier``)."""
     q_trial = 2.0 * shear * math.sqrt(1.5 * (dev[0] * dev[0] + dev[1] * dev[1] + dev[2] * dev[2]))
     sig0, _, _ = yield_stress(ep_n, flow[2], flow)
     dgamma = 0.0
     scale = 1.0
+    hardening = 0.0
     if q_trial > sig0:
-        dgamma = _plastic_multiplier(q_trial, ep_n, dt, shear, flow)
+        dgamma, hardening = _plastic_multiplier(q_trial, sig0, ep_n, guess, dt, shear, flow)
         scale = 1.0 - 3.0 * shear * dgamma / q_trial
-    return q_trial, dgamma, scale
+    return q_trial, dgamma, scale, hardening
 
 
 @njit(cache=True, inline="always")
@@ -91,13 +103,12 @@ def _product_2x2(
 
 @njit(cache=True, inline="always")
 def _principal_tangent(
-    dev: np.ndarray, dgamma: float, q_trial: float, ep_n: float, dt: float, moduli: tuple, flow: tuple,
-    out: np.ndarray,
+    dev: np.ndarray, dgamma: float, q_trial: float, hardening: float, moduli: tuple, out: np.ndarray
 ) -> None:
     """∂τ_i/∂ε_j (3, 3) of the principal Kirchhoff stresses w.r.t. the principal trial log strains (MPa).
 
     The small-strain consistent tangent of the radial return (de Souza Neto et al., eq. 7.120) with the
-    rate-dependent hardening H = ∂σ_y/∂ε̄p + ∂σ_y/∂log10(ε̄̇p) / (ln10 Δγ), since ε̄̇p = Δγ/dt.
+    rate-dependent hardening modulus of ``radial_return``.
     :param dev: trial deviatoric principal log strains (3,).
     """
     bulk, shear = moduli
@@ -105,8 +116,6 @@ def _principal_tangent(
     plastic = 0.0
     norm = math.sqrt(dev[0] * dev[0] + dev[1] * dev[1] + dev[2] * dev[2])
     if dgamma > 0.0 and norm > 0.0:
-        _, h_e, h_r = yield_stress(ep_n + dgamma, math.log10(dgamma / dt), flow)
-        hardening = h_e + h_r / (LN10 * dgamma)
         factor = 1.0 - 3.0 * shear * dgamma / q_trial
         plastic = 6.0 * shear * shear * (1.0 / (3.0 * shear + hardening) - dgamma / q_trial) / (norm * norm)
     for i in range(3):
@@ -117,24 +126,26 @@ def _principal_tangent(
 
 TrialKinematics = namedtuple(
     "TrialKinematics",
-    ["i00", "i01", "i10", "i11", "d00", "d01", "d10", "d11", "d33", "b1", "b2", "byy", "c", "s",
+    ["i00", "i01", "i10", "i11", "d00", "d01", "d10", "d11", "d33", "b1", "b2", "byy", "cc", "cs", "ss",
      "eps1", "eps2", "eps3"],
 )
 """The kinematics of one Gauss point's increment: F_n^{-1} (i..), the incremental gradient ΔF = F F_n^{-1}
 (d.., d33 out of plane), the principal values of the trial elastic b_e (b1 ≥ b2 in plane, byy), the
-in-plane principal direction (cos c, sin s) and the principal trial log strains ε_i = ½ ln b_i."""
+eigenprojection n1 ⊗ n1 of b1 as (cos², cos·sin, sin²) of the in-plane principal angle and the principal
+trial log strains ε_i = ½ ln b_i."""
 
 ReturnMapResult = namedtuple(
-    "ReturnMapResult", ["dgamma", "q_trial", "scale", "vol", "tau1", "tau2", "tau3"]
+    "ReturnMapResult", ["dgamma", "q_trial", "scale", "hardening", "vol", "tau1", "tau2", "tau3"]
 )
 """The radial return of one Gauss point: Δγ (= Δε̄p), the trial von Mises stress q (MPa), the factor on the
-trial deviatoric strains (1 when elastic), the volumetric log strain and the principal Kirchhoff stresses (MPa)."""
+trial deviatoric strains (1 when elastic), the hardening modulus of ``radial_return`` (MPa), the volumetric log
+strain and the principal Kirchhoff stresses (MPa)."""
 
 
 @njit(cache=True, inline="always")
 def _consistent_tangent(
-    kin: TrialKinematics, ret: ReturnMapResult, dev: np.ndarray, f_n: np.ndarray, be_n: np.ndarray, ep_n: float,
-    dt: float, moduli: tuple, flow: tuple, dtau: np.ndarray, work: np.ndarray,
+    kin: TrialKinematics, ret: ReturnMapResult, dev: np.ndarray, f_n: np.ndarray, be_n: np.ndarray,
+    moduli: tuple, dtau: np.ndarray, work: np.ndarray,
 ) -> None:
     """dtau (4, 5) = ∂τ/∂F, the algorithmic (consistent) material tangent of the return map.
 
@@ -143,7 +154,7 @@ def _consistent_tangent(
     chain rule through b_trial(F).
     """
     d = work[:3, :3]
-    _principal_tangent(dev, ret.dgamma, ret.q_trial, ep_n, dt, moduli, flow, d)
+    _principal_tangent(dev, ret.dgamma, ret.q_trial, ret.hardening, moduli, d)
     bp = work[3, :3]
     bp[0], bp[1], bp[2] = kin.b1, kin.b2, kin.byy
     for j in range(3):
@@ -154,10 +165,9 @@ def _consistent_tangent(
     else:
         spin = d[0, 0] - d[0, 1]
     # Eigenprojections flat (xx, xz, zz); the xz column of a map on symmetric tensors counts xz and zx.
-    c, s = kin.c, kin.s
     rows1, rows2 = work[13, :3], work[14, :3]
-    rows1[0], rows1[1], rows1[2] = c * c, c * s, s * s
-    rows2[0], rows2[1], rows2[2] = s * s, -c * s, c * c
+    rows1[0], rows1[1], rows1[2] = kin.cc, kin.cs, kin.ss
+    rows2[0], rows2[1], rows2[2] = kin.ss, -kin.cs, kin.cc
     db = work[5:9, :4]
     for r in range(3):
         for k in range(3):
@@ -199,6 +209,7 @@ def hencky_return_map(
     f_n: np.ndarray,
     be_n: np.ndarray,
     ep_n: float,
+    guess: float,
     dt: float,
     moduli: tuple,
     flow: tuple,
@@ -212,6 +223,7 @@ def hencky_return_map(
 
     :param f: deformation gradients at t_{n+1} (per point, flat, see module docstring); f_n those at t_n.
     :param be_n: elastic left Cauchy–Green tensors at t_n (per point, flat symmetric); tau, be: the outputs.
+    :param ep_n: ε̄p at t_n; guess: a first guess of Δγ (``_plastic_multiplier``).
     :param dt: increment length (s), for the plastic strain rate Δγ/dt.
     :param moduli: (bulk modulus K, shear modulus G) in MPa; flow: the yield table (see ``yield_stress``).
     :param with_tangent: also write dtau[q] (4, 5) = ∂τ/∂F, the algorithmic (consistent) material tangent.
@@ -228,11 +240,15 @@ def hencky_return_map(
     t00, t01, t10, t11 = _product_2x2(d00, d01, d10, d11, a00, a01, a01, a11)
     bxx, bxz, _, bzz = _product_2x2(t00, t01, t10, t11, d00, d10, d01, d11)
     byy = d33 * d33 * be_n[q, 3]
-    # Principal values and directions of the in-plane block (closed form; exact for equal eigenvalues too).
+    # Principal values and eigenprojections of the in-plane block in closed form: with 2θ the angle of
+    # (bxx − bzz, 2 bxz), cos² θ = (1 + cos 2θ) / 2 and cos θ sin θ = sin 2θ / 2, so no trigonometric function
+    # is needed; equal eigenvalues (radius 0) take θ = 0.
     mean = 0.5 * (bxx + bzz)
-    radius = math.sqrt(0.25 * (bxx - bzz) ** 2 + bxz * bxz)
-    angle = 0.5 * math.atan2(2.0 * bxz, bxx - bzz)
-    c, s = math.cos(angle), math.sin(angle)
+    half_difference = 0.5 * (bxx - bzz)
+    radius = math.sqrt(half_difference * half_difference + bxz * bxz)
+    cos_2 = half_difference / radius if radius > 0.0 else 1.0
+    cs = 0.5 * bxz / radius if radius > 0.0 else 0.0
+    cc, ss = 0.5 + 0.5 * cos_2, 0.5 - 0.5 * cos_2
     b1, b2 = mean + radius, mean - radius
     eps1 = 0.5 * math.log(b1)
     eps2 = 0.5 * math.log(b2)
@@ -240,25 +256,29 @@ def hencky_return_map(
     vol = eps1 + eps2 + eps3
     dev = work[4, :3]
     dev[0], dev[1], dev[2] = eps1 - vol / 3.0, eps2 - vol / 3.0, eps3 - vol / 3.0
-    q_trial, dgamma, scale = radial_return(dev, ep_n, dt, shear, flow)
-    dev1, dev2, dev3 = dev[0] * scale, dev[1] * scale, dev[2] * scale
+    q_trial, dgamma, scale, hardening = radial_return(dev, ep_n, guess, dt, shear, flow)
     pressure = bulk * vol
-    tau1, tau2 = pressure + 2.0 * shear * dev1, pressure + 2.0 * shear * dev2
-    tau3 = pressure + 2.0 * shear * dev3
-    be1 = math.exp(2.0 * (dev1 + vol / 3.0))
-    be2 = math.exp(2.0 * (dev2 + vol / 3.0))
-    tau[q, 0] = c * c * tau1 + s * s * tau2
-    tau[q, 1] = c * s * (tau1 - tau2)
-    tau[q, 2] = s * s * tau1 + c * c * tau2
+    tau1 = pressure + 2.0 * shear * scale * dev[0]
+    tau2 = pressure + 2.0 * shear * scale * dev[1]
+    tau3 = pressure + 2.0 * shear * scale * dev[2]
+    # b_e,i = exp(2 (scale·dev_i + vol/3)) = b_i exp(2 (scale − 1) dev_i); the three factors multiply to 1
+    # (the deviator has no trace), so two exponentials do.
+    shrink1 = math.exp(2.0 * (scale - 1.0) * dev[0])
+    shrink2 = math.exp(2.0 * (scale - 1.0) * dev[1])
+    be1, be2 = b1 * shrink1, b2 * shrink2
+    tau[q, 0] = cc * tau1 + ss * tau2
+    tau[q, 1] = cs * (tau1 - tau2)
+    tau[q, 2] = ss * tau1 + cc * tau2
     tau[q, 3] = tau3
-    be[q, 0] = c * c * be1 + s * s * be2
-    be[q, 1] = c * s * (be1 - be2)
-    be[q, 2] = s * s * be1 + c * c * be2
-    be[q, 3] = math.exp(2.0 * (dev3 + vol / 3.0))
+    be[q, 0] = cc * be1 + ss * be2
+    be[q, 1] = cs * (be1 - be2)
+    be[q, 2] = ss * be1 + cc * be2
+    be[q, 3] = byy / (shrink1 * shrink2)
     if with_tangent:
-        kin = TrialKinematics(i00, i01, i10, i11, d00, d01, d10, d11, d33, b1, b2, byy, c, s, eps1, eps2, eps3)
-        ret = ReturnMapResult(dgamma, q_trial, scale, vol, tau1, tau2, tau3)
-        _consistent_tangent(kin, ret, dev, f_n[q], be_n[q], ep_n, dt, moduli, flow, dtau[q], work)
+        kin = TrialKinematics(i00, i01, i10, i11, d00, d01, d10, d11, d33, b1, b2, byy, cc, cs, ss, eps1, eps2,
+                              eps3)
+        ret = ReturnMapResult(dgamma, q_trial, scale, hardening, vol, tau1, tau2, tau3)
+        _consistent_tangent(kin, ret, dev, f_n[q], be_n[q], moduli, dtau[q], work)
     return dgamma
 
 
@@ -387,12 +407,13 @@ def _element_state(
     :param dndx: (5, 4, 2) reference shape-function gradients at the 4 Gauss points and the centre.
     :param shape: (5, 4) shape-function values there; radius: (5,) reference x there.
     :param weight: (4,) Gauss weight × reference Jacobian (× 2π R when axisymmetric).
-    :param committed: the element's state at t_n: F̄ (4, 5), b_e (4, 4), ε̄p (4,).
+    :param committed: the element's state at t_n: F̄ (4, 5), b_e (4, 4), ε̄p (4,) and the last increment's
+        ε̄̇p (4,) in 1/s, which times dt is the return map's first guess of Δγ.
     :param buffers: scratch (5, 5) F at the 4 Gauss points and the centre; dtau (4, 4, 5) ∂τ/∂F̄ per Gauss
         point; dfdu (5, 5, 8) and djdu (5, 8) ∂F/∂u and ∂J/∂u per point; work (15, 5).
     :param outputs: force (8,), tangent (8, 8), and the trial F̄ (4, 5), τ (4, 4), b_e (4, 4), Δγ (4,).
     """
-    fbar_n, be_n, ep_n = committed
+    fbar_n, be_n, ep_n, rate_n = committed
     scratch, dtau, dfdu, djdu, work = buffers
     force, tangent, fbar, tau, be, dgamma = outputs
     for q in range(5):
@@ -412,7 +433,7 @@ def _element_state(
         for k in range(5):
             fbar[q, k] = alpha * scratch[q, k] if k < scaled else scratch[q, k]
         dgamma[q] = hencky_return_map(
-            q, fbar, fbar_n, be_n, ep_n[q], dt, moduli, flow, tau, be, with_tangent, dtau, work,
+            q, fbar, fbar_n, be_n, ep_n[q], rate_n[q] * dt, dt, moduli, flow, tau, be, with_tangent, dtau, work,
         )
         # Virtual work ∫ σ(F̄) : ∇_x δu dv on the current configuration, dv = J dV, σ(F̄) = τ̄ / J̄.
         scale = weight[q] * jac / j_centre
@@ -452,13 +473,13 @@ def element_forces_tangents(
 
     :param reference: per-element reference geometry (dndx (m, 5, 4, 2), shape (5, 4), radius (m, 5),
         weight (m, 4)) from ``forgerl.fe.solver.reference_geometry``.
-    :param committed: Gauss-point state at t_n: F̄ (m, 4, 5), b_e (m, 4, 4), ε̄p (m, 4).
+    :param committed: Gauss-point state at t_n: F̄ (m, 4, 5), b_e (m, 4, 4), ε̄p (m, 4), ε̄̇p (m, 4) in 1/s.
     :param trial: outputs at t_{n+1}: F̄ (m, 4, 5), τ (m, 4, 4), b_e (m, 4, 4), Δγ (m, 4), J̄ (m,).
     Returns False when some element has no finite state (inverted element or a non-positive stretch), so
     the caller can cut the step back.
     """
     dndx, shape, radius, weight = reference
-    fbar_n, be_n, ep_n = committed
+    fbar_n, be_n, ep_n, rate_n = committed
     fbar, tau, be, dgamma, j_centre = trial
     m = elements.shape[0]
     ue = np.empty((4, 2))
@@ -474,8 +495,8 @@ def element_forces_tangents(
             ue[a, 0] = u[2 * elements[e, a]]
             ue[a, 1] = u[2 * elements[e, a] + 1]
         j_centre[e] = _element_state(
-            ue, dndx[e], shape, radius[e], weight[e], (fbar_n[e], be_n[e], ep_n[e]), dt, moduli, axisymmetric,
-            flow, with_tangent, buffers, (force[e], tangent[e], fbar[e], tau[e], be[e], dgamma[e]),
+            ue, dndx[e], shape, radius[e], weight[e], (fbar_n[e], be_n[e], ep_n[e], rate_n[e]), dt, moduli,
+            axisymmetric, flow, with_tangent, buffers, (force[e], tangent[e], fbar[e], tau[e], be[e], dgamma[e]),
         )
         finite = j_centre[e] > 0.0
         for i in range(8):

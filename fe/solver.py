@@ -329,8 +329,8 @@ class Solver:
         trial = (np.empty((m, 4, 5)), np.empty((m, 4, 4)), np.empty((m, 4, 4)), np.empty((m, 4)), np.empty(m))
         ok = kernels.element_forces_tangents(
             self.mesh.elements, u, (self.dndx, self.shape, self.radius, self.weight),
-            (st.fbar, st.be, st.plastic_strain), dt, (st_.bulk_mpa, st_.shear_mpa), self.mesh.axisymmetric,
-            self.table_args, with_tangent, self._force, self._tangent, trial,
+            (st.fbar, st.be, st.plastic_strain, st.plastic_rate), dt, (st_.bulk_mpa, st_.shear_mpa),
+            self.mesh.axisymmetric, self.table_args, with_tangent, self._force, self._tangent, trial,
         )
         return ok, trial
 

@@ -172,8 +172,8 @@ class Solver3D(Solver):
         m = self.mesh.n_elements
         trial = (np.empty((m, 8, 9)), np.empty((m, 8, 6)), np.empty((m, 8, 6)), np.empty((m, 8)), np.empty(m))
         ok = hex_kernels.hex_forces_tangents(
-            self.mesh.elements, u, (self.dndx, self.weight), (st.fbar, st.be, st.plastic_strain), dt,
-            (st_.bulk_mpa, st_.shear_mpa), self.table_args, with_tangent, self._force, self._tangent, trial,
+            self.mesh.elements, u, (self.dndx, self.weight), (st.fbar, st.be, st.plastic_strain, st.plastic_rate),
+            dt, (st_.bulk_mpa, st_.shear_mpa), self.table_args, with_tangent, self._force, self._tangent, trial,
         )
         return ok, trial
 

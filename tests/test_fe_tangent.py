@@ -22,8 +22,8 @@ def _element_forces(solver: Solver, u: np.ndarray, dt: float, with_tangent: bool
     trial = (np.empty((m, 4, 5)), np.empty((m, 4, 4)), np.empty((m, 4, 4)), np.empty((m, 4)), np.empty(m))
     ok = kernels.element_forces_tangents(
         solver.mesh.elements, u, (solver.dndx, solver.shape, solver.radius, solver.weight),
-        (st.fbar, st.be, st.plastic_strain), dt, (settings.bulk_mpa, settings.shear_mpa), solver.mesh.axisymmetric,
-        solver.table_args, with_tangent, force, tangent, trial,
+        (st.fbar, st.be, st.plastic_strain, st.plastic_rate), dt, (settings.bulk_mpa, settings.shear_mpa),
+        solver.mesh.axisymmetric, solver.table_args, with_tangent, force, tangent, trial,
     )
     assert ok
     return force, tangent, trial
