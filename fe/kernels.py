@@ -307,79 +307,77 @@ def _determinant(f: np.ndarray, q: int) -> float:
     return (f[q, 0] * f[q, 3] - f[q, 1] * f[q, 2]) * f[q, 4]
 
 
-@njit(cache=True, inline="always")
-def _gradient_derivatives(
-    f: np.ndarray, dndx: np.ndarray, shape: np.ndarray, radius: np.ndarray, q: int, axisymmetric: bool,
-    dfdu: np.ndarray, djdu: np.ndarray,
-) -> None:
-    """∂F/∂u (5, 8) and ∂J/∂u (8,) at point q into dfdu[q], djdu[q] (F is linear in the nodal displacements)."""
-    dfdu[q] = 0.0
-    for a in range(4):
-        dfdu[q, 0, 2 * a] = dndx[q, a, 0]
-        dfdu[q, 1, 2 * a] = dndx[q, a, 1]
-        dfdu[q, 2, 2 * a + 1] = dndx[q, a, 0]
-        dfdu[q, 3, 2 * a + 1] = dndx[q, a, 1]
-        if axisymmetric:
-            dfdu[q, 4, 2 * a] = shape[q, a] / radius[q]
-    det_plane = f[q, 0] * f[q, 3] - f[q, 1] * f[q, 2]
-    for k in range(8):
-        d_det = (f[q, 3] * dfdu[q, 0, k] + f[q, 0] * dfdu[q, 3, k] - f[q, 1] * dfdu[q, 2, k]
-                 - f[q, 2] * dfdu[q, 1, k])
-        djdu[q, k] = f[q, 4] * d_det + det_plane * dfdu[q, 4, k]
-
-
-GaussPoint = namedtuple("GaussPoint", ["jac", "alpha", "scale", "g00", "g01", "g10", "g11", "hoop"])
+GaussPoint = namedtuple("GaussPoint", ["jac", "alpha", "scale", "hoop"])
 """Kinematics of one Gauss point of an F-bar quad: J = det F, the F-bar factor α = (J̄/J)^power, the weight of
-the virtual-work integral on the current configuration (weight·J/J̄), the in-plane F^{-1} (g..) and the hoop
-term 1/(R·F_yy) (0 in plane strain)."""
+the virtual-work integral on the current configuration (weight·J/J̄) and the hoop term 1/(R·F_yy) (0 in plane
+strain)."""
 
 
 @njit(cache=True, inline="always")
 def _add_gauss_point_tangent(
-    gp: GaussPoint, f: np.ndarray, t: np.ndarray, dtau: np.ndarray, dndx: np.ndarray, shape: np.ndarray,
-    dfdu: np.ndarray, djdu: np.ndarray, djdu_centre: np.ndarray, j_centre: float, axisymmetric: bool,
+    gp: GaussPoint, q: int, f: np.ndarray, t: np.ndarray, dtau: np.ndarray, dndx: np.ndarray, shape: np.ndarray,
+    radius: np.ndarray, gradients: np.ndarray, hoop_centre: float, terms: np.ndarray, axisymmetric: bool,
     tangent: np.ndarray,
 ) -> None:
-    """The exact derivative of one Gauss point's virtual-work force (``_element_state``) w.r.t. the nodal
-    displacements, added to the element tangent (8, 8): the chain rule through J (scale), F-bar (α), the
-    material tangent and the spatial gradients."""
+    """The exact derivative of Gauss point q's virtual-work force (``_element_state``) w.r.t. the nodal
+    displacements, added to the element tangent (8, 8).
+
+    With g_a = F^{-T} ∇_X N_a (gradients[q, a]; the centre's at index 4), a displacement u_bi of node b along
+    i changes F by e_i ⊗ ∇_X N_b (and F_yy by N_b/R), so that d ln J = g_bi (+ N_b·hoop for i = x), dg_a =
+    −g_b (g_a)_i and dF̄ = α dF + dα F with dα = −power·α·δ, δ = d ln J − d ln J̄: the chain rule through J
+    (scale), F-bar (α), the material tangent dtau[q] = ∂τ/∂F̄ and the spatial gradients, in closed form per
+    column. terms[a] holds τ g_a (in plane) and node a's force per unit scale, from ``_element_state``.
+    """
     power = 1.0 / 3.0 if axisymmetric else 0.5
     scaled = 5 if axisymmetric else 4
-    g00, g01, g10, g11, hoop = gp.g00, gp.g01, gp.g10, gp.g11, gp.hoop
-    for k in range(8):
-        d_log_ratio = djdu[k] / gp.jac - djdu_centre[k] / j_centre
-        d_scale = gp.scale * d_log_ratio
-        d_alpha = -power * gp.alpha * d_log_ratio
-        dt0 = dt1 = dt2 = dt3 = 0.0
-        for m in range(scaled):
-            dfbar = d_alpha * f[m] + gp.alpha * dfdu[m, k]
-            dt0 += dtau[0, m] * dfbar
-            dt1 += dtau[1, m] * dfbar
-            dt2 += dtau[2, m] * dfbar
-            dt3 += dtau[3, m] * dfbar
-        # d(F^{-1}) = −F^{-1} dF F^{-1} (in-plane block).
-        h00, h01, h10, h11 = dfdu[0, k], dfdu[1, k], dfdu[2, k], dfdu[3, k]
-        m00 = h00 * g00 + h01 * g10
-        m01 = h00 * g01 + h01 * g11
-        m10 = h10 * g00 + h11 * g10
-        m11 = h10 * g01 + h11 * g11
-        dg00 = -(g00 * m00 + g01 * m10)
-        dg01 = -(g00 * m01 + g01 * m11)
-        dg10 = -(g10 * m00 + g11 * m10)
-        dg11 = -(g10 * m01 + g11 * m11)
-        d_hoop = -hoop * dfdu[4, k] / f[4] if axisymmetric else 0.0
-        for a in range(4):
-            nx, nz = dndx[a, 0], dndx[a, 1]
-            gx = nx * g00 + nz * g10
-            gz = nx * g01 + nz * g11
-            dgx = nx * dg00 + nz * dg10
-            dgz = nx * dg01 + nz * dg11
-            fx = t[0] * gx + t[1] * gz + t[3] * shape[a] * hoop
-            fz = t[1] * gx + t[2] * gz
-            dfx = dt0 * gx + t[0] * dgx + dt1 * gz + t[1] * dgz + shape[a] * (dt3 * hoop + t[3] * d_hoop)
-            dfz = dt1 * gx + t[1] * dgx + dt2 * gz + t[2] * dgz
-            tangent[2 * a, k] += gp.scale * dfx + d_scale * fx
-            tangent[2 * a + 1, k] += gp.scale * dfz + d_scale * fz
+    hoop = gp.hoop
+    # ∂τ/∂F̄ : F, the part of dτ along the F-bar rescaling.
+    tf0 = tf1 = tf2 = tf3 = 0.0
+    for m in range(scaled):
+        tf0 += dtau[q, 0, m] * f[q, m]
+        tf1 += dtau[q, 1, m] * f[q, m]
+        tf2 += dtau[q, 2, m] * f[q, m]
+        tf3 += dtau[q, 3, m] * f[q, m]
+    for b in range(4):
+        for i in range(2):
+            k = 2 * b + i
+            delta = gradients[q, b, i] - gradients[4, b, i]
+            hoop_stretch = axisymmetric and i == 0
+            if hoop_stretch:
+                delta += shape[q, b] * hoop - shape[4, b] * hoop_centre
+            d_scale = gp.scale * delta
+            d_alpha = -power * gp.alpha * delta
+            nx, nz = gp.alpha * dndx[q, b, 0], gp.alpha * dndx[q, b, 1]
+            dt0 = d_alpha * tf0 + dtau[q, 0, 2 * i] * nx + dtau[q, 0, 2 * i + 1] * nz
+            dt1 = d_alpha * tf1 + dtau[q, 1, 2 * i] * nx + dtau[q, 1, 2 * i + 1] * nz
+            dt2 = d_alpha * tf2 + dtau[q, 2, 2 * i] * nx + dtau[q, 2, 2 * i + 1] * nz
+            dt3 = d_alpha * tf3 + dtau[q, 3, 2 * i] * nx + dtau[q, 3, 2 * i + 1] * nz
+            d_hoop = 0.0
+            if hoop_stretch:
+                dfyy = gp.alpha * shape[q, b] / radius[q]
+                dt0 += dtau[q, 0, 4] * dfyy
+                dt1 += dtau[q, 1, 4] * dfyy
+                dt2 += dtau[q, 2, 4] * dfyy
+                dt3 += dtau[q, 3, 4] * dfyy
+                d_hoop = -shape[q, b] * hoop * hoop
+            tgx, tgz = terms[b, 0], terms[b, 1]
+            for a in range(4):
+                gx, gz = gradients[q, a, 0], gradients[q, a, 1]
+                ga = gradients[q, a, i]
+                dfx = dt0 * gx + dt1 * gz - tgx * ga + shape[q, a] * (dt3 * hoop + t[q, 3] * d_hoop)
+                dfz = dt1 * gx + dt2 * gz - tgz * ga
+                tangent[2 * a, k] += gp.scale * dfx + d_scale * terms[a, 2]
+                tangent[2 * a + 1, k] += gp.scale * dfz + d_scale * terms[a, 1]
+
+
+@njit(cache=True, inline="always")
+def _spatial_gradients(f: np.ndarray, dndx: np.ndarray, q: int, gradients: np.ndarray) -> None:
+    """g_a = F^{-T} ∇_X N_a (in plane) of the 4 nodes at point q into gradients[q] (4, 2)."""
+    det_plane = f[q, 0] * f[q, 3] - f[q, 1] * f[q, 2]
+    g00, g01, g10, g11 = f[q, 3] / det_plane, -f[q, 1] / det_plane, -f[q, 2] / det_plane, f[q, 0] / det_plane
+    for a in range(4):
+        gradients[q, a, 0] = dndx[q, a, 0] * g00 + dndx[q, a, 1] * g10
+        gradients[q, a, 1] = dndx[q, a, 0] * g01 + dndx[q, a, 1] * g11
 
 
 @njit(cache=True, inline="always")
@@ -410,23 +408,25 @@ def _element_state(
     :param committed: the element's state at t_n: F̄ (4, 5), b_e (4, 4), ε̄p (4,) and the last increment's
         ε̄̇p (4,) in 1/s, which times dt is the return map's first guess of Δγ.
     :param buffers: scratch (5, 5) F at the 4 Gauss points and the centre; dtau (4, 4, 5) ∂τ/∂F̄ per Gauss
-        point; dfdu (5, 5, 8) and djdu (5, 8) ∂F/∂u and ∂J/∂u per point; work (15, 5).
+        point; gradients (5, 4, 2) the spatial shape-function gradients per point; terms (4, 3) per node of
+        the current Gauss point; work (15, 5).
     :param outputs: force (8,), tangent (8, 8), and the trial F̄ (4, 5), τ (4, 4), b_e (4, 4), Δγ (4,).
     """
     fbar_n, be_n, ep_n, rate_n = committed
-    scratch, dtau, dfdu, djdu, work = buffers
+    scratch, dtau, gradients, terms, work = buffers
     force, tangent, fbar, tau, be, dgamma = outputs
     for q in range(5):
         _deformation_gradient(ue, dndx, shape, radius, q, axisymmetric, scratch)
-        if with_tangent:
-            _gradient_derivatives(scratch, dndx, shape, radius, q, axisymmetric, dfdu, djdu)
     j_centre = _determinant(scratch, 4)
     # F-bar: rescale F (axisymmetric: all of it, cube root; plane strain: in-plane, square root) to det = J̄.
     power = 1.0 / 3.0 if axisymmetric else 0.5
     scaled = 5 if axisymmetric else 4
     force[:] = 0.0
+    hoop_centre = 0.0
     if with_tangent:
         tangent[:] = 0.0
+        _spatial_gradients(scratch, dndx, 4, gradients)
+        hoop_centre = 1.0 / (radius[4] * scratch[4, 4]) if axisymmetric else 0.0
     for q in range(4):
         jac = _determinant(scratch, q)
         alpha = (j_centre / jac) ** power
@@ -437,20 +437,19 @@ def _element_state(
         )
         # Virtual work ∫ σ(F̄) : ∇_x δu dv on the current configuration, dv = J dV, σ(F̄) = τ̄ / J̄.
         scale = weight[q] * jac / j_centre
-        f0, f1, f2, f3, f4 = scratch[q, 0], scratch[q, 1], scratch[q, 2], scratch[q, 3], scratch[q, 4]
-        det_plane = f0 * f3 - f1 * f2
-        g00, g01, g10, g11 = f3 / det_plane, -f1 / det_plane, -f2 / det_plane, f0 / det_plane
+        _spatial_gradients(scratch, dndx, q, gradients)
         t0, t1, t2, t3 = tau[q, 0], tau[q, 1], tau[q, 2], tau[q, 3]
-        hoop = 1.0 / (radius[q] * f4) if axisymmetric else 0.0
+        hoop = 1.0 / (radius[q] * scratch[q, 4]) if axisymmetric else 0.0
         for a in range(4):
-            gx = dndx[q, a, 0] * g00 + dndx[q, a, 1] * g10
-            gz = dndx[q, a, 0] * g01 + dndx[q, a, 1] * g11
-            force[2 * a] += scale * (t0 * gx + t1 * gz + t3 * shape[q, a] * hoop)
-            force[2 * a + 1] += scale * (t1 * gx + t2 * gz)
+            gx, gz = gradients[q, a, 0], gradients[q, a, 1]
+            terms[a, 0] = t0 * gx + t1 * gz
+            terms[a, 1] = t1 * gx + t2 * gz
+            terms[a, 2] = terms[a, 0] + t3 * shape[q, a] * hoop
+            force[2 * a] += scale * terms[a, 2]
+            force[2 * a + 1] += scale * terms[a, 1]
         if with_tangent:
-            gp = GaussPoint(jac, alpha, scale, g00, g01, g10, g11, hoop)
-            _add_gauss_point_tangent(gp, scratch[q], tau[q], dtau[q], dndx[q], shape[q], dfdu[q], djdu[q], djdu[4],
-                                     j_centre, axisymmetric, tangent)
+            _add_gauss_point_tangent(GaussPoint(jac, alpha, scale, hoop), q, scratch, tau, dtau, dndx, shape, radius,
+                                     gradients, hoop_centre, terms, axisymmetric, tangent)
     return j_centre
 
 
@@ -484,11 +483,7 @@ def element_forces_tangents(
     m = elements.shape[0]
     ue = np.empty((4, 2))
     scratch = np.empty((5, 5))
-    dtau = np.empty((4, 4, 5))
-    dfdu = np.empty((5, 5, 8))
-    djdu = np.empty((5, 8))
-    work = np.empty((15, 5))
-    buffers = (scratch, dtau, dfdu, djdu, work)
+    buffers = (scratch, np.empty((4, 4, 5)), np.empty((5, 4, 2)), np.empty((4, 3)), np.empty((15, 5)))
     ok = True
     for e in range(m):
         for a in range(4):
