@@ -210,6 +210,7 @@ class FEProcess:
         self._velocity = geometry.initial_velocity_mm_s
         self._done = False
         self._ready = False
+        self._last_table: tuple[FlowStressSurface, YieldTable] | None = None
 
     def _stress_groups(self) -> dict[str, np.ndarray]:
         """The measured element groups of the geometry record; ``chosen_element`` replaces a single group."""
@@ -239,13 +240,22 @@ class FEProcess:
         if table is None:
             if surface is None:
                 raise InputError("reset needs a flow-stress surface unless a flow curve replaces it")
-            table = surface.yield_table(self.settings.solver.youngs_modulus_mpa)
+            table = self._surface_table(surface)
         self.solver.reset(table)
         self._velocity = self.geometry.initial_velocity_mm_s
         self._done = False
         self._ready = True
         zeros = {name: 0.0 for name in self.groups}
         return self._measurement(0.0, 0.0, zeros, 0, 0, 0)
+
+    def _surface_table(self, surface: FlowStressSurface) -> YieldTable:
+        """The surface's yield table at the solver's E. The last one is kept: building it takes about a tenth of
+        a cylinder episode (2,000 × 1,044 flow stresses), and a surface is often run again (the repeats of
+        ``bench fe``, the controllers of an evaluation on one test surface). Surfaces are immutable, so the
+        same object has the same table."""
+        if self._last_table is None or self._last_table[0] is not surface:
+            self._last_table = (surface, surface.yield_table(self.settings.solver.youngs_modulus_mpa))
+        return self._last_table[1]
 
     def step(self, die_velocity_mm_s: float) -> Measurement:
         """One control interval at this die velocity (mm/s, > 0).

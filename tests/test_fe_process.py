@@ -51,3 +51,16 @@ def test_the_last_interval_lands_on_the_stroke_and_ends_the_episode():
     assert m.displacement_mm == CYLINDER.stroke_mm
     with pytest.raises(RuntimeError, match="stroke"):
         process.step(0.05)
+
+
+def test_a_reset_to_the_same_surface_reuses_its_yield_table_and_replays_the_episode():
+    process = _process()
+    surface = draw_surface(CYLINDER, 4, 1.115)
+    process.reset(surface)
+    table = process.solver.table_args[4]
+    first = _measurements(process, [0.0052, 0.006])
+    process.reset(surface)
+    assert process.solver.table_args[4] is table
+    assert _measurements(process, [0.0052, 0.006]) == first
+    process.reset(draw_surface(CYLINDER, 5, 1.115))
+    assert process.solver.table_args[4] is not table
