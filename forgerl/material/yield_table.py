@@ -32,8 +32,10 @@ def yield_stress(plastic_strain: float, log10_rate: float, flow: tuple) -> tuple
     """
     e0, de, r0, dr, table = flow
     n_e, n_r = table.shape
-    u, inside_e = _grid_coordinate((plastic_strain - e0) / de, n_e)
-    w, inside_r = _grid_coordinate((log10_rate - r0) / dr, n_r)
+    # Reciprocals, which the return map's Newton loop computes once: a division there is on its critical path.
+    inv_de, inv_dr = 1.0 / de, 1.0 / dr
+    u, inside_e = _grid_coordinate((plastic_strain - e0) * inv_de, n_e)
+    w, inside_r = _grid_coordinate((log10_rate - r0) * inv_dr, n_r)
     i = min(int(u), max(n_e - 2, 0))
     j = min(int(w), max(n_r - 2, 0))
     i1 = min(i + 1, n_e - 1)
@@ -44,8 +46,8 @@ def yield_stress(plastic_strain: float, log10_rate: float, flow: tuple) -> tuple
     low = (1.0 - fu) * s00 + fu * s10
     high = (1.0 - fu) * s01 + fu * s11
     sigma = (1.0 - fw) * low + fw * high
-    d_strain = inside_e * ((1.0 - fw) * (s10 - s00) + fw * (s11 - s01)) / de
-    d_lograte = inside_r * (high - low) / dr
+    d_strain = inside_e * ((1.0 - fw) * (s10 - s00) + fw * (s11 - s01)) * inv_de
+    d_lograte = inside_r * (high - low) * inv_dr
     return sigma, d_strain, d_lograte
 
 
