@@ -281,9 +281,8 @@ class FEProcess:
             iterations += stats.iterations
             cutbacks += stats.cutbacks
             force[k] = self.solver.die_force() * self.force_scale
-            stress = self.solver.element_stress()
             for name, ids in self.groups.items():
-                group_stress[name][k] = stress[ids].mean()
+                group_stress[name][k] = self.solver.element_stress(ids).mean()
         if reaches_stroke:
             # Land exactly on the stroke whatever the round-off of the summed increments.
             self.solver.state.die_displacement_mm = self.geometry.stroke_mm

@@ -504,12 +504,13 @@ class Solver:
         """Force on the die (N) of the model: full ring (axisymmetric) or per mm depth (plane strain)."""
         return float(self.state.contact_normal.sum())
 
-    def element_stress(self) -> np.ndarray:
-        """Von Mises Cauchy stress (MPa) per element, mean over its Gauss points (σ = τ̄ / J̄)."""
-        t = self.state.tau
+    def element_stress(self, elements: np.ndarray | slice = slice(None)) -> np.ndarray:
+        """Von Mises Cauchy stress (MPa) per element (default all; ``elements`` selects some, e.g. a measured
+        group, which is all an interval needs), mean over its Gauss points (σ = τ̄ / J̄)."""
+        t = self.state.tau[elements]
         vm = np.sqrt(0.5 * ((t[..., 0] - t[..., 2]) ** 2 + (t[..., 2] - t[..., 3]) ** 2
                             + (t[..., 3] - t[..., 0]) ** 2) + 3.0 * t[..., 1] ** 2)
-        return vm.mean(axis=1) / self.state.j_centre
+        return vm.mean(axis=1) / self.state.j_centre[elements]
 
     def element_plastic_strain(self) -> np.ndarray:
         """Equivalent plastic strain per element (mean over Gauss points)."""

@@ -197,12 +197,13 @@ class Solver3D(Solver):
         """Force on the die (N) of the model: the quarter of the die (x ≥ 0, y ≥ 0) the 1/8 model touches."""
         return float(self.state.contact_normal.sum())
 
-    def element_stress(self) -> np.ndarray:
-        """Von Mises Cauchy stress (MPa) per element, mean over its Gauss points (σ = τ̄ / J̄)."""
-        t = self.state.tau
+    def element_stress(self, elements: np.ndarray | slice = slice(None)) -> np.ndarray:
+        """Von Mises Cauchy stress (MPa) per element (default all, or those of ``elements``), mean over its
+        Gauss points (σ = τ̄ / J̄)."""
+        t = self.state.tau[elements]
         vm = np.sqrt(0.5 * ((t[..., 0] - t[..., 1]) ** 2 + (t[..., 1] - t[..., 2]) ** 2 + (t[..., 2] - t[..., 0]) ** 2)
                      + 3.0 * (t[..., 3] ** 2 + t[..., 4] ** 2 + t[..., 5] ** 2))
-        return vm.mean(axis=1) / self.state.j_centre
+        return vm.mean(axis=1) / self.state.j_centre[elements]
 
     def volume(self) -> float:
         """Current volume (mm³) of the model: Σ w_q det F_q (2×2×2 Gauss is exact for a trilinear map)."""
