@@ -528,6 +528,12 @@ cancelled most of the diagonal, and the caller solves again with row pivoting. T
 pivoting has no growth (max |U| / max |A| ≤ 1.04 over a cylinder and a bone episode)."""
 
 
+@njit(cache=True, inline="always")
+def _pivot_accepted(pivot: float, diagonal: float) -> bool:
+    """Whether LU without pivoting may divide by this pivot (``BAND_PIVOT_RTOL``)."""
+    return math.isfinite(pivot) and pivot != 0.0 and abs(pivot) >= BAND_PIVOT_RTOL * abs(diagonal)
+
+
 @njit(cache=True)
 def band_lu_solve(band: np.ndarray, bandwidth: int, x: np.ndarray) -> bool:
     """Solve A x = b in place by LU without row pivoting; False (x then undefined) at a pivot that is not
@@ -538,8 +544,11 @@ def band_lu_solve(band: np.ndarray, bandwidth: int, x: np.ndarray) -> bool:
     :param x: b (n,) on entry, the solution on return.
     Why not LAPACK's dgbtrf: partial pivoting swaps rows in most of this project's tangents (up to 135 of
     1,386 on the cylinder), which doubles the upper band of U and the work, and its blocked code has much
-    overhead at k ≈ 45; this elimination is 2–3× faster on the cylinder's matrix. Its inner loops index with
-    unsigned integers: Numba's wrap-around test of negative indices otherwise keeps LLVM from vectorising them.
+    overhead at k ≈ 45; this elimination is 2–3× faster on the cylinder's matrix. It eliminates two columns
+    per pass over the trailing columns (each entry gets the same two updates in the same order as one column
+    at a time, so the factors are the same), which saves a third of the loads and stores; its inner loops
+    index with unsigned integers, since Numba's wrap-around test of negative indices otherwise keeps LLVM
+    from vectorising them.
     """
     k = bandwidth
     n = band.shape[1]
@@ -548,23 +557,42 @@ def band_lu_solve(band: np.ndarray, bandwidth: int, x: np.ndarray) -> bool:
     diagonal = np.empty(n)
     for c in range(n):
         diagonal[c] = flat[c * ld + k]
-    multipliers = np.empty(k)
-    for c in range(n):
+    first, second = np.empty(k), np.empty(k)  # the multipliers of columns c and c + 1
+    for c in range(0, n, 2):
         pivot_at = c * ld + k
-        pivot = flat[pivot_at]
-        if not (math.isfinite(pivot) and abs(pivot) >= BAND_PIVOT_RTOL * abs(diagonal[c]) and pivot != 0.0):
+        if not _pivot_accepted(flat[pivot_at], diagonal[c]):
             return False
+        if c == n - 1:
+            break
         rows = min(k, n - 1 - c)
         for i in range(rows):
-            flat[pivot_at + 1 + i] /= pivot
-            multipliers[i] = flat[pivot_at + 1 + i]
-        for j in range(1, rows + 1):
-            # Row c of column c + j, then the rows below it that column c's multipliers update.
-            above = np.uint64((c + j) * ld + k - j)
-            factor = flat[above]
-            if factor != 0.0:
-                for i in range(np.uint64(rows)):
-                    flat[above + np.uint64(1) + i] -= multipliers[i] * factor
+            flat[pivot_at + 1 + i] /= flat[pivot_at]
+            first[i] = flat[pivot_at + 1 + i]
+        # Column c + 1 (rows c + 1 … c + rows) by column c, then its own pivot and multipliers.
+        next_at = (c + 1) * ld + k
+        factor = flat[next_at - 1]
+        if factor != 0.0:
+            for i in range(np.uint64(rows)):
+                flat[np.uint64(next_at) + i] -= first[i] * factor
+        if not _pivot_accepted(flat[next_at], diagonal[c + 1]):
+            return False
+        rows_next = min(k, n - 2 - c)
+        for i in range(rows_next):
+            flat[next_at + 1 + i] /= flat[next_at]
+            second[i] = flat[next_at + 1 + i]
+        # Columns c + 2 … c + 1 + rows_next: rows c and c + 1 of U, then the rows below by both columns.
+        both = np.uint64(rows - 1)
+        for j in range(2, rows_next + 2):
+            top = (c + j) * ld + k - j  # row c of column c + j
+            u0 = flat[top] if j <= rows else 0.0
+            u1 = flat[top + 1] - first[0] * u0 if j <= rows else flat[top + 1]
+            flat[top + 1] = u1
+            if u0 != 0.0 or u1 != 0.0:
+                below = np.uint64(top + 2)
+                for i in range(both):
+                    flat[below + i] = (flat[below + i] - first[i + np.uint64(1)] * u0) - second[i] * u1
+                for i in range(both, np.uint64(rows_next)):
+                    flat[below + i] -= second[i] * u1
     for c in range(n):
         value = x[c]
         if value != 0.0:

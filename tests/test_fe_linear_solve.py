@@ -34,8 +34,9 @@ def solver_and_tangents() -> tuple[Solver, np.ndarray, np.ndarray]:
     return solver, tangents, rng.standard_normal(solver.pattern.n)
 
 
-def test_band_lu_without_pivoting_solves_a_band_system_to_round_off() -> None:
-    n, k = 60, 7
+@pytest.mark.parametrize("n,k", [(60, 7), (61, 7), (5, 9), (1, 0)])
+def test_band_lu_without_pivoting_solves_a_band_system_to_round_off(n: int, k: int) -> None:
+    """Even and odd orders (the elimination takes two columns at a time), a band wider than the matrix."""
     rng = np.random.default_rng(0)
     matrix = np.zeros((n, n))
     for i in range(n):
