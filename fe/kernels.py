@@ -624,6 +624,7 @@ def contact_forces(
     normal: np.ndarray,
     tangential: np.ndarray,
     tangent: np.ndarray,
+    residual: np.ndarray,
 ) -> None:
     """Penalty contact of surface nodes with the rigid flat die z = die_z, regularised Coulomb friction.
 
@@ -633,7 +634,8 @@ def contact_forces(
     the arctan law of rigid-plastic forging codes (Chen & Kobayashi 1978): full Coulomb sliding once the
     slip exceeds a few slip_scale, a stiff viscous stick below — smooth, so Newton stays quadratic where a
     stick/slip switch would chatter. Writes per surface node: normal (f_n ≥ 0), tangential (signed force on
-    the body along x), tangent (2×2 derivative of the residual contribution (−f_t, f_n) w.r.t. (u_x, u_z)).
+    the body along x), tangent (2×2 derivative of the residual contribution (−f_t, f_n) w.r.t. (u_x, u_z)),
+    and adds (−f_t, f_n) to the residual (2 per node, N).
     """
     for s in range(surface.size):
         n = surface[s]
@@ -651,3 +653,5 @@ def contact_forces(
         tangent[s, 0, 0] = friction * fn * (2.0 / math.pi) / ((1.0 + xi * xi) * slip_scale)
         tangent[s, 0, 1] = friction * normal_stiffness * shape
         tangent[s, 1, 1] = normal_stiffness
+        residual[2 * n] -= tangential[s]
+        residual[2 * n + 1] += fn

@@ -351,10 +351,8 @@ class Solver:
         sn = self.mesh.surface_nodes
         kernels.contact_forces(
             self.mesh.nodes, u, sn, self.mesh.nodes[sn, 0] + self.state.u[2 * sn], die_z, self.contact_stiffness,
-            self.settings.friction, slip_scale, normal, tangential, ctangent,
+            self.settings.friction, slip_scale, normal, tangential, ctangent, residual,
         )
-        residual[2 * sn] -= tangential
-        residual[2 * sn + 1] += normal
 
     def _newton(self, dt: float, die_z: float, u: np.ndarray, slip_scale: float) -> tuple[bool, list[float], tuple]:
         """Newton iterations from the predictor u (modified in place); returns (converged, residuals, trial)."""
