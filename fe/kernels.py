@@ -1,4 +1,5 @@
-"""Numba leaf kernels: yield-table lookup, the Hencky return map at a Gauss point, F-bar quad4 forces.
+"""Numba leaf kernels: the Hencky return map at a Gauss point, F-bar quad4 forces, die contact and the
+banded LU of the global tangent.
 
 Formulation (why): multiplicative hyperelasto-plasticity with logarithmic (Hencky) elastic strain and the
 exponential-map return in principal log-strain space (Simo 1992; de Souza Neto, Perić & Owen, *Computational

@@ -115,7 +115,8 @@ class FESolverError(ProcessFailure):
 class SolverState:
     """Everything that evolves; ``copy()`` gives an independent branch point.
 
-    Gauss-point arrays are (elements, 4, ·): F̄ flat (5), elastic b_e flat (4), ε̄p, ε̄̇p (1/s).
+    Gauss-point arrays are (elements, 4, ·): F̄ flat (5), elastic b_e flat (4), ε̄p, ε̄̇p (1/s; times the next
+    increment's length, its return map's first guess of Δγ).
     ``last_du``, ``last_dt`` and ``last_travel_mm`` are the displacement increment (mm), length (s) and die
     travel (mm) of the last committed increment, from which the next one's predictor is extrapolated.
     """
