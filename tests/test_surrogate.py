@@ -1,6 +1,7 @@
 """The surrogate: one model function in three back-ends, its Process and VecEnv, artifacts, a small fit."""
 
 import math
+import shutil
 
 import numpy as np
 import pytest
@@ -215,6 +216,14 @@ def test_small_fit_reaches_the_stated_error(tiny_dataset, tmp_path):
     evaluation = evaluate_run(tmp_path / "run", tiny_dataset, closed_loop=False, progress=False)
     assert evaluation["open_loop"]["all"]["sigma_rmse_mpa"] == pytest.approx(held["sigma_rmse_mpa"], rel=1e-9)
     assert evaluation["max_displacement_mismatch_mm"] < 1e-9
+    # On its dataset grown by two rollouts, the model has not seen its held-out split nor the two new ones.
+    grown = tmp_path / "grown"
+    shutil.copytree(tiny_dataset, grown)
+    generate(DatasetConfig(geometry="cylinder", episodes=14, seed=3, backend="homogeneous", shard_size=6), grown,
+             progress=False)
+    on_grown = evaluate_run(tmp_path / "run", grown, closed_loop=False, progress=False)
+    assert on_grown["evaluated_on"].startswith("held-out split and the rollouts added since")
+    assert on_grown["open_loop"]["all"]["episodes"] == held["episodes"] + 2
 
 
 def test_train_command_bad_input(tiny_dataset, tmp_path):
