@@ -123,8 +123,9 @@ def unseen_rollouts(surrogate: Surrogate, dataset: Any, data: Path) -> tuple[lis
         return held, "held-out split"
     trained = normalised_config(record["config"])
     if grows(trained, normalised_config(dataset.config)):
-        added = [r["rollout_id"] for r in dataset.rollouts if r["rollout_id"] >= trained["episodes"]]
-        kept = [r["rollout_id"] for r in dataset.rollouts if r["rollout_id"] in set(held)]
+        added = [i for i in everything if i >= trained["episodes"]]
+        held_set = set(held)
+        kept = [i for i in everything if i in held_set]
         return kept + added, "held-out split and the rollouts added since (a grown dataset)"
     return everything, "every rollout (another dataset)"
 
