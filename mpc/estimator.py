@@ -23,9 +23,10 @@ along the stroke (the layers move the local level by up to ± 10 %), and the mea
 comes from. On the bone it does not: the force integrates bases and shaft at strains up to twice the measured
 group's, so the roughness the force sees in the last seconds is not the one σ sees, and a short window only
 passes that mismatch on to σ. Replayed on held-out FE rollouts of the 3D bone (the MPC's prediction of σ from
-λ̂ and the measured die history, in-range surfaces, plastic intervals), the share within ± 2 MPa is 0.79 with
-W = 10, 0.84 with 40 and 0.87 with every interval so far; knowing λ_global exactly gives 0.77 and the true
-surface 0.98: the rest is roughness that the force does not tell (``forgerl mpc-observability``).
+λ̂ and the measured die history, in-range surfaces, plastic intervals), the share within ± 2 MPa is 0.77 with
+W = 10, 0.81 with 40 and 0.86 with every interval so far; knowing λ_global exactly gives 0.82 and the true
+surface 0.98: the rest is roughness that the force does not tell (``forgerl mpc-observability``; the cylinder:
+0.985 with W = 10, 0.915 with every interval).
 """
 
 from __future__ import annotations

@@ -27,7 +27,14 @@ from typing import Any
 import numpy as np
 
 from forgerl.errors import InputError
-from forgerl.mpc.estimator import ESTIMATION_START_STRAIN, MIN_SAMPLES, PRIOR_SCALE, ScaleEstimator, window_for
+from forgerl.mpc.estimator import (
+    ESTIMATION_START_STRAIN,
+    MIN_SAMPLES,
+    PRIOR_SCALE,
+    ScaleEstimator,
+    check_window,
+    window_for,
+)
 from forgerl.rl.metrics import PLASTIC_STRAIN
 
 ALL = "all"
@@ -40,7 +47,8 @@ def parse_windows(text: str) -> list[int | None]:
     for item in (t.strip() for t in text.split(",")):
         if item == ALL:
             windows.append(None)
-        elif item.isdigit() and int(item) >= MIN_SAMPLES:
+        elif item.isdigit():
+            check_window(int(item), "--windows entry")
             windows.append(int(item))
         else:
             raise InputError(f"--windows entry {item!r} is not allowed; give integers ≥ {MIN_SAMPLES} or '{ALL}', "
