@@ -87,6 +87,13 @@ class Stage:
         return [a.replace("{out}", str(out)) for a in self.argv]
 
 
+POLICY_SETTINGS: dict[str, tuple[str, ...]] = {
+    "bone": ("--set", "n_envs=128", "--set", "teacher_transitions=200000", "--set", "pretrain_steps=10000"),
+}
+"""``train-policy`` settings per geometry beyond the algorithm's preset: the bone's agent learns from 128 envs
+and a privileged-PID teacher's transitions (``forgerl.rl.demonstrations``), the recipe of the shipped agent."""
+
+
 def plan(geometry: str, preset: PipelinePreset, seed: int) -> list[Stage]:
     """The stages of one run, in order."""
     mesh = ("--mesh", preset.meshes[geometry]) if geometry in preset.meshes else ()
@@ -98,7 +105,8 @@ def plan(geometry: str, preset: PipelinePreset, seed: int) -> list[Stage]:
         Stage("surrogate", ("train-surrogate", "--seed", str(seed), "--data", "{out}/dataset", "--iterations",
                             str(preset.surrogate_iterations), "--out", "{out}/surrogate"), "surrogate"),
         Stage("policy", ("train-policy", *common, "--algo", preset.algo, "--steps", str(preset.policy_steps),
-                         "--surrogate", "{out}/surrogate", "--out", "{out}/policy"), "policy"),
+                         *POLICY_SETTINGS.get(geometry, ()), "--surrogate", "{out}/surrogate", "--out",
+                         "{out}/policy"), "policy"),
     ]
     for protocol, surfaces in (("test", None), ("random", preset.random_surfaces), ("range", preset.range_surfaces)):
         count = ("--surfaces", str(surfaces)) if surfaces else ()

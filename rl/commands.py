@@ -182,6 +182,20 @@ def _validation_inputs(args: argparse.Namespace) -> tuple[dict[str, Any], str, P
     return agent_kwargs, surrogate, out
 
 
+def _made_by(agent: str | None, geometry: str, surrogate: str, mesh: str | None) -> dict[str, Any]:
+    """What makes a validation's episodes: the agent file's SHA-256, the surrogate's dataset hash, the mesh."""
+    import hashlib
+    from importlib import resources
+
+    from forgerl.rl.agent_file import SHIPPED
+    from forgerl.surrogate.artifact import resolve
+
+    data = (Path(agent).read_bytes() if agent is not None
+            else resources.files("forgerl.rl").joinpath("agents", SHIPPED[geometry]).read_bytes())
+    return {"agent_sha256": hashlib.sha256(data).hexdigest(),
+            "surrogate_dataset_hash": resolve(surrogate, geometry).dataset_hash, "mesh": mesh}
+
+
 def _run_validate(args: argparse.Namespace) -> dict[str, Any]:
     from forgerl.dataset.engine import check_engine, check_workers
     from forgerl.process import geometry_by_name
@@ -198,6 +212,7 @@ def _run_validate(args: argparse.Namespace) -> dict[str, Any]:
     fe_kwargs = {"mesh": args.mesh} if args.mesh else {}
     arms = V.protocol_arms(args.protocol, agent_kwargs, fe_kwargs, {"model": surrogate})
     folder = out / f"{args.protocol}_seed{args.seed}"
+    V.check_made_by(folder, _made_by(agent_kwargs.get("agent"), args.geometry, surrogate, args.mesh))
     runs = V.run_protocol(args.geometry, args.protocol, arms, surfaces, folder, workers=args.workers,
                           engine=args.engine, progress=not args.json)
     figures: dict[str, Any] = {"geometry": args.geometry, "protocol": args.protocol, "agent": args.agent,

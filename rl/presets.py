@@ -42,6 +42,12 @@ What the paper's values leave open, and the choices made here (they decide the w
   policy held σ 1–4 MPa above the band); SAC (automatic entropy, no OU noise) passed the criterion after
   ≈ 6 min and kept improving, so the shipped agents are SAC. DDPG stays the default of ``train-policy``
   because it is the paper's algorithm.
+- **A teacher's transitions (``teacher_transitions``, ``pretrain_steps``; 0 by default)**: on the bone the
+  agent starts at the initial velocity, below the band, where every interval earns 0, and SAC alone
+  climbed out of it slowly (best 50-episode average 538 after 2.35 M transitions, 44 min). Seeding the
+  buffer with 200 k transitions of a noisy privileged PID on the surrogate and 10 k gradient steps on them
+  before the first interaction (``forgerl.rl.demonstrations``) passed the bone's criterion of 800 within
+  ≈ 10 min. The agent still observes (F, v, d) only; the teacher reads σ during training, as the reward does.
 - **Reward scale**: the agent learns from 0.01 × the paper's reward (logs and the criterion use the
   paper's): critic targets of order ±10 instead of ±1000 are reached within a few hundred Adam steps from
   the default initialisation; a positive scale leaves the optimal policy unchanged.
@@ -107,6 +113,13 @@ class AgentPreset:
     """Factor on the reward the agent learns from (module docstring); logs and the criterion use the paper's."""
     smooth_penalty: float = 0.0
     """Reward penalty per unit |Δv| / press limit (the ``--smooth`` variant; 0: the paper's reward)."""
+    teacher_transitions: int = 0
+    """Transitions of the privileged-PID teacher put in the replay buffer before training
+    (``forgerl.rl.demonstrations``; 0: none, the paper's protocol)."""
+    teacher_noise: float = 0.1
+    """Standard deviation of the noise on the teacher's action, as a fraction of the press limit."""
+    pretrain_steps: int = 0
+    """Gradient steps on the teacher's transitions before the first interaction."""
     extra: dict[str, Any] = field(default_factory=dict)
     """Algorithm-specific SB3 arguments (TD3's target noise, SAC's entropy coefficient)."""
 
@@ -116,6 +129,11 @@ class AgentPreset:
         for name in ("n_envs", "buffer_size", "batch_size", "train_freq", "gradient_steps"):
             if getattr(self, name) < 1:
                 raise InputError(f"{name}={getattr(self, name)} is not allowed; it must be ≥ 1")
+        if min(self.teacher_transitions, self.pretrain_steps) < 0 or self.teacher_noise < 0:
+            raise InputError("teacher_transitions, teacher_noise and pretrain_steps must be ≥ 0")
+        if self.pretrain_steps and not self.teacher_transitions:
+            raise InputError(f"pretrain_steps={self.pretrain_steps} needs teacher transitions to train on "
+                             "(--set teacher_transitions=N)")
         if self.learning_starts < 0 or self.noise_sigma < 0 or self.smooth_penalty < 0 or self.reward_scale <= 0:
             raise InputError("learning_starts, noise_sigma and smooth_penalty must be ≥ 0, reward_scale > 0")
         if not 0.0 < self.tau <= 1.0 or not 0.0 < self.gamma < 1.0 or self.learning_rate <= 0.0:

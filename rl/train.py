@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
 from tqdm import tqdm
@@ -190,7 +190,8 @@ def _overrides(preset: AgentPreset) -> str:
 
     base = preset_for(preset.algo, smooth=preset.smooth_penalty > 0).to_json()
     changed = {k: v for k, v in preset.to_json().items() if v != base[k]}
-    return "".join(f" --set {k}={','.join(map(str, v)) if isinstance(v, list | tuple) else v}"
+    # Lists as JSON, the form --set reads them in (``--set observation_gain=[10,3,1]``).
+    return "".join(f" --set {k}={json.dumps(list(v), separators=(',', ':')) if isinstance(v, list | tuple) else v}"
                    for k, v in changed.items())
 
 
@@ -248,11 +249,20 @@ def train_run(
     total_steps = steps if steps is not None else 10**12
     log = TrainingLog(out, record, SAVE_CRITERION[g.name], episodes, progress, episodes or total_steps,
                       preset.reward_scale)
+    callbacks: list[BaseCallback] = [log]
+    if preset.teacher_transitions:
+        from forgerl.rl.demonstrations import TeacherSeed
+
+        # The teacher's env draws its own surfaces (another seed), so its episodes are not the agent's.
+        teacher_env = TrainingReward(SurrogateVecEnv(model_file, preset.n_envs, seed=seed + 1),
+                                     preset.reward_scale, preset.smooth_penalty)
+        callbacks.insert(0, TeacherSeed(teacher_env, preset.teacher_transitions, preset.teacher_noise,
+                                        preset.pretrain_steps, seed))
     start = time.perf_counter()
     interrupted = False
     previous = signal.signal(signal.SIGTERM, _interrupt)
     try:
-        model.learn(total_timesteps=total_steps, callback=log)
+        model.learn(total_timesteps=total_steps, callback=CallbackList(callbacks))
     except KeyboardInterrupt:
         interrupted = True
     finally:

@@ -14,12 +14,15 @@ Protocols:
 Resumable: every episode's trajectory is written into the cache folder as it arrives
 (``<cache>/<protocol>_seed<S>/<backend>_<controller>/<index>.pkl``, pickles of ``forgerl.episode.Trajectory``
 written atomically), and a rerun only runs the missing ones. A cached file is checked against the surface
-(seed and λ) it must hold.
+(seed and λ) it must hold, and the folder's ``made_by.json`` against what makes the episodes now (the
+agent file's SHA-256, the surrogate's dataset hash, the FE mesh): a rerun with another agent into the same
+folder is refused instead of mixing its episodes with the cached ones.
 """
 
 from __future__ import annotations
 
 import csv
+import json
 import pickle
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -122,6 +125,21 @@ def _cached(path: Path, surface: Surface) -> Trajectory | None:
     if trajectory.surface_seed != surface.seed or not np.isclose(trajectory.global_scale, surface.scale):
         raise InputError(f"cache {path} holds another surface (seed {trajectory.surface_seed}); use a new --out")
     return trajectory
+
+
+def check_made_by(folder: Path, made_by: Mapping[str, Any]) -> None:
+    """Record what makes the folder's episodes, or InputError if it holds another agent's (module docstring)."""
+    stamp = folder / "made_by.json"
+    wanted = json.loads(json.dumps(dict(made_by)))
+    if stamp.is_file():
+        cached = json.loads(stamp.read_text())
+        changed = sorted(k for k in set(cached) | set(wanted) if cached.get(k) != wanted.get(k))
+        if changed:
+            raise InputError(f"cache {folder} holds episodes made with another {', '.join(changed)} "
+                             f"({cached.get(changed[0])!r}, now {wanted.get(changed[0])!r}); use a new --out")
+        return
+    folder.mkdir(parents=True, exist_ok=True)
+    write_atomically(stamp, lambda tmp: tmp.write_text(json.dumps(wanted, indent=1)))
 
 
 def run_protocol(

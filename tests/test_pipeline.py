@@ -49,6 +49,17 @@ def test_plan_chains_every_stage_on_the_previous_ones_output():
     parser = cli.build_parser(cli._commands())
     for stage in stages:
         parser.parse_args(stage.resolved("somewhere"))
+    assert "--set" not in argv["policy"]  # the cylinder trains on the algorithm's preset alone
+
+
+def test_the_bone_policy_stage_trains_with_the_shipped_agents_settings():
+    from forgerl.registry import parse_arguments
+    from forgerl.rl.presets import preset_for
+
+    policy = next(s for s in plan("bone", PRESETS["quick"], 7) if s.name == "policy").argv
+    sets = [policy[i + 1] for i, a in enumerate(policy) if a == "--set"]
+    preset = preset_for("sac", **parse_arguments(sets, "--set"))
+    assert preset.n_envs == 128 and preset.teacher_transitions > 0 and preset.pretrain_steps > 0
 
 
 def test_rerun_skips_done_stages_and_restarts_the_stopped_one(tmp_path, monkeypatch):

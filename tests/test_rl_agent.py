@@ -73,6 +73,44 @@ def test_every_algorithm_builds_the_paper_networks(algo, surrogate_file):
     assert actor_widths[:3] == [50, 50, 50]
 
 
+def test_the_teacher_holds_the_band_and_its_transitions_fill_the_buffer():
+    """The privileged-PID teacher on the shipped cylinder surrogate earns the band's reward where the agent's
+    starting point, Δv = 0, earns next to nothing; its transitions land in the buffer with the training reward."""
+    from forgerl.rl.demonstrations import TEACHER_GOALS_MPA, fill_with_teacher
+    from forgerl.surrogate.artifact import resolve
+
+    class Buffer:
+        def __init__(self):
+            self.rows = []
+
+        def add(self, obs, next_obs, action, reward, done, infos):
+            self.rows.append((action.copy(), reward.copy(), done.copy(), [i["paper_reward"] for i in infos]))
+
+    def per_interval(rows):
+        return float(np.mean(np.concatenate([paper for *_, paper in rows])))
+
+    class Model:
+        replay_buffer = Buffer()
+
+    surrogate = resolve(None, "cylinder")
+    env = TrainingReward(SurrogateVecEnv(surrogate, 8, seed=1), 0.01, 0.0)
+    added = fill_with_teacher(Model, env, 8 * 300, noise=0.0, seed=0)
+    rows = Model.replay_buffer.rows
+    assert added == 8 * 300 == 8 * len(rows)
+    actions = np.concatenate([a for a, _, _, _ in rows])
+    assert np.all(np.abs(actions) <= 1.0) and actions.std() > 0.05
+    assert np.allclose(np.concatenate([r for _, r, _, _ in rows]), 0.01 * np.concatenate([p for *_, p in rows]))
+    idle = TrainingReward(SurrogateVecEnv(surrogate, 8, seed=1), 0.01, 0.0)
+    idle.reset()
+    steady = [(None, None, None, [i["paper_reward"] for i in idle.step(np.zeros((8, 1), np.float32))[3]])
+              for _ in range(300)]
+    # Measured: teacher 2.14 per interval (goals in 58 … 64 MPa, mostly within ±2 / ±5 MPa), idle −0.87.
+    assert per_interval(rows) > 1.5 and per_interval(steady) < 0.5
+    assert TEACHER_GOALS_MPA[0] < 59.0 and TEACHER_GOALS_MPA[1] > 63.0  # both band edges are demonstrated
+    with pytest.raises(InputError, match="pretrain_steps=5 needs teacher transitions"):
+        preset_for("sac", pretrain_steps=5)
+
+
 def test_training_reward_scales_and_penalises_and_keeps_the_paper_reward(surrogate_file):
     from forgerl.surrogate.artifact import load
 
@@ -127,7 +165,7 @@ def test_shipped_agents_load_for_their_geometry():
 
     shipped = [g for g in (CYLINDER, BONE)
                if resources.files("forgerl.rl").joinpath("agents", f"{g.name}.zip").is_file()]
-    assert CYLINDER in shipped
+    assert shipped == [CYLINDER, BONE]
     for geometry in shipped:
         _, record = load_agent(None, geometry)
         assert record["geometry"] == geometry.name
@@ -182,6 +220,23 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, surrogate_file):
                                "--out", out), "unknown protocol 'all'")
     assert_usage_error(run_cli("validate-policy", "shipped", "--geometry", "cylinder", "--protocol", "test",
                                "--out", out, "--workers", "99"), "--workers must be between 1 and")
+
+
+def test_a_validation_cache_made_by_another_agent_is_refused(tmp_path, short_run, surrogate_file):
+    from forgerl.rl.validate import check_made_by
+
+    folder = tmp_path / "cache" / "random_seed0"
+    made_by = {"agent_sha256": "a" * 64, "surrogate_dataset_hash": "b" * 64, "mesh": None}
+    check_made_by(folder, made_by)
+    check_made_by(folder, made_by)  # the same agent resumes
+    with pytest.raises(InputError, match="another mesh .*None, now '10x16'"):
+        check_made_by(folder, {**made_by, "mesh": "10x16"})
+    # The CLI stamps the folder with the agent file's hash before any episode runs.
+    out, _ = short_run
+    result = run_cli("validate-policy", str(out / LAST), "--geometry", "cylinder", "--protocol", "random",
+                     "--surfaces", "1", "--surrogate", str(surrogate_file), "--out", str(tmp_path / "cache"))
+    assert_usage_error(result, "holds episodes made with another agent_sha256, surrogate_dataset_hash")
+    assert json.loads((folder / "made_by.json").read_text()) == made_by  # the old record is kept
 
 
 def test_train_policy_command_runs_and_records_the_settings(tmp_path, surrogate_file):
