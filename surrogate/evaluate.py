@@ -1,9 +1,11 @@
 """Every figure of a surrogate, measured where it matters: whole held-out episodes, open and closed loop.
 
 - **Open loop**: each held-out FE rollout's velocity program replayed on the batched surrogate from reset, on
-  the rollout's own surface; σ RMSE (MPa) and F RMS error (% of the episode's peak force) over the whole
-  episode, reported for λ_global inside the training range 0.95 … 1.28 and outside it, per velocity-profile
-  family, with the best, median and worst episode.
+  the rollout's own surface; σ RMSE (MPa) and F RMS error (% of the episode's peak force, and % of the
+  current force over the intervals whose force is at least ``RELATIVE_FORCE_FLOOR`` of the peak: on the bone
+  the force before the shaft is ≈ 1/15 of its peak, and that stretch is what a policy reading F steers by)
+  over the whole episode, reported for λ_global inside the training range 0.95 … 1.28 and outside it, per
+  velocity-profile family, with the best, median and worst episode.
 - **One step**: the error of a single interval from the FE's own state — for the black-box the FE's previous
   σ and F (teacher forcing); for the grey-box the FE's plastic strain of the governing group at the interval's
   start (its other state entries, which the FE does not store, from the model's own open-loop run).
@@ -71,11 +73,19 @@ def one_step(surrogate: Surrogate, iv: Intervals) -> dict[str, np.ndarray]:
     return {"sigma": groups.max(dim=0).values.numpy(), "force": force.numpy()[0]}
 
 
+RELATIVE_FORCE_FLOOR = 0.02
+"""Share of the episode's peak force below which an interval is left out of the force error relative to the
+current force (the elastic first intervals, where the force starts from 0)."""
+
+
 def _episode_errors(iv: Intervals, prediction: dict[str, np.ndarray]) -> list[dict[str, Any]]:
     sigma = iv.sigma()
     rows = []
     for i, piece in enumerate(iv.episode_slices()):
         peak = max(float(np.abs(iv.force[piece]).max()), 1e-9)
+        force = iv.force[piece]
+        loaded = np.abs(force) >= RELATIVE_FORCE_FLOOR * peak
+        relative = 100.0 * (prediction["force"][piece][loaded] - force[loaded]) / np.abs(force[loaded])
         rows.append(
             {
                 "rollout_id": int(iv.rollout_ids[i]),
@@ -84,12 +94,15 @@ def _episode_errors(iv: Intervals, prediction: dict[str, np.ndarray]) -> list[di
                 "intervals": int(piece.stop - piece.start),
                 "sigma_sq": float(np.sum((prediction["sigma"][piece] - sigma[piece]) ** 2)),
                 "force_sq_pct": float(np.sum((100.0 * (prediction["force"][piece] - iv.force[piece]) / peak) ** 2)),
+                "force_relative_sq_pct": float(np.sum(relative**2)),
+                "loaded_intervals": int(loaded.sum()),
                 "ood_share": float(np.mean(prediction["ood"][piece])) if "ood" in prediction else 0.0,
             }
         )
     for r in rows:
         r["sigma_rmse_mpa"] = float(np.sqrt(r["sigma_sq"] / r["intervals"]))
         r["force_rms_pct_of_peak"] = float(np.sqrt(r["force_sq_pct"] / r["intervals"]))
+        r["force_rms_pct_of_current"] = float(np.sqrt(r["force_relative_sq_pct"] / max(r["loaded_intervals"], 1)))
     return rows
 
 
@@ -104,6 +117,8 @@ def _pool(rows: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
         "intervals": n,
         "sigma_rmse_mpa": float(np.sqrt(sum(r["sigma_sq"] for r in rows) / n)),
         "force_rms_pct_of_peak": float(np.sqrt(sum(r["force_sq_pct"] for r in rows) / n)),
+        "force_rms_pct_of_current": float(np.sqrt(sum(r["force_relative_sq_pct"] for r in rows)
+                                                  / max(sum(r["loaded_intervals"] for r in rows), 1))),
         "episode_sigma_rmse_median_mpa": float(np.median(per_episode)),
         "episode_sigma_rmse_max_mpa": float(per_episode[-1]),
     }
@@ -121,7 +136,8 @@ def error_table(iv: Intervals, prediction: dict[str, np.ndarray]) -> dict[str, A
         "in_range": _pool(inside),
         "out_of_range": _pool(outside),
         "per_family": {f: _pool([r for r in rows if r["family"] == f]) for f in families},
-        "episodes": [{k: v for k, v in r.items() if not k.endswith("_sq") and k != "force_sq_pct"} for r in rows],
+        "episodes": [{k: v for k, v in r.items() if not k.endswith("_sq") and not k.endswith("_sq_pct")}
+                     for r in rows],
     }
 
 

@@ -203,6 +203,20 @@ def tiny_dataset(tmp_path_factory):
     return out
 
 
+def test_force_error_is_stated_against_the_peak_and_against_the_current_force(tiny_dataset):
+    """A prediction 2 % above the FE's force everywhere is 2 % of the current force on every loaded interval,
+    and less of the peak: the figure a policy reading F cares about is not hidden by the peak's scale."""
+    from forgerl.surrogate import data as D
+    from forgerl.surrogate.evaluate import error_table
+
+    dataset, geometry = D.load(tiny_dataset)
+    iv = D.intervals(dataset, geometry, [r["rollout_id"] for r in dataset.rollouts][:3])
+    table = error_table(iv, {"sigma": iv.sigma(), "force": 1.02 * iv.force})["all"]
+    assert table["sigma_rmse_mpa"] == 0.0
+    assert table["force_rms_pct_of_current"] == pytest.approx(2.0, rel=1e-9)
+    assert 0.0 < table["force_rms_pct_of_peak"] < 2.0
+
+
 def test_small_fit_reaches_the_stated_error(tiny_dataset, tmp_path):
     figures = train_run(tiny_dataset, tmp_path / "run", TrainSettings(iterations=300, seed=1), progress=False)
     held = figures["held_out"]["all"]
