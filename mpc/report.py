@@ -103,19 +103,6 @@ def model_hash(model: str | None, geometry: str) -> str:
     return _file_hash(path.read_bytes() if path.is_file() else None)
 
 
-def agent_hash(agent: str | None, geometry: str) -> str:
-    """SHA-256 of the agent zip ``ddpg`` loads (a zip, a run folder, or the shipped one); "missing" when there is
-    none (the row then fails with the loader's reason)."""
-    from forgerl.rl.agent_file import SHIPPED, agent_path
-
-    if agent is None or str(agent) == "shipped":
-        return _shipped_hash("forgerl.rl", "agents", SHIPPED.get(geometry))
-    try:
-        return _file_hash(agent_path(agent).read_bytes())
-    except InputError:
-        return "missing"
-
-
 def report_surfaces(surfaces: str, seed: int) -> list[tuple[int, float]]:
     """(surface seed, λ_global) of the report: ``test`` = the five test scales, ``N`` = N random ones in the
     training range, both with seeds from ``surface_seeds(seed, n)``."""
@@ -180,6 +167,7 @@ def report_tasks(
     :param agent: the ``ddpg`` row's agent zip or run folder (None: the shipped one).
     """
     from forgerl.registry import CONTROLLERS
+    from forgerl.rl.agent_file import agent_hash
 
     tasks: dict[str, list[ReportTask]] = {}
     files = {"model": (model, model_hash(model, geometry)), "agent": (agent, agent_hash(agent, geometry))}

@@ -53,6 +53,25 @@ def save_agent(model: BaseAlgorithm, path: Path, record: dict[str, Any]) -> None
     model.save(path)
 
 
+def _shipped_resource(geometry_name: str) -> Any:
+    """The shipped agent's file inside the installed package (it may be missing from an installation)."""
+    return resources.files("forgerl.rl").joinpath("agents", SHIPPED.get(geometry_name, "-"))
+
+
+def agent_hash(agent: str | Path | None, geometry_name: str) -> str:
+    """SHA-256 of the agent zip an agent argument loads (a zip, a run folder, or None / ``"shipped"``: the shipped
+    one); "missing" when there is none (whoever loads it then fails with the loader's reason)."""
+    import hashlib
+
+    if agent is None or str(agent) == "shipped":
+        resource = _shipped_resource(geometry_name)
+        return hashlib.sha256(resource.read_bytes()).hexdigest() if resource.is_file() else "missing"
+    try:
+        return hashlib.sha256(agent_path(agent).read_bytes()).hexdigest()
+    except InputError:
+        return "missing"
+
+
 def agent_path(agent: str | Path) -> Path:
     """The zip of an agent argument: a zip file, or a train-policy run folder (its chosen agent)."""
     path = Path(agent)
@@ -117,7 +136,7 @@ def load_agent(agent: str | Path | None, geometry: Geometry | str) -> tuple[Base
     if agent is None or str(agent) == "shipped":
         if geometry.name not in SHIPPED:
             raise InputError(f"no shipped agent for geometry {geometry.name!r}; shipped: {', '.join(SHIPPED)}")
-        resource = resources.files("forgerl.rl").joinpath("agents", SHIPPED[geometry.name])
+        resource = _shipped_resource(geometry.name)
         if not resource.is_file():
             raise InputError(f"the shipped {geometry.name} agent is missing from this installation")
         data, source = resource.read_bytes(), f"shipped agent {SHIPPED[geometry.name]}"

@@ -184,15 +184,10 @@ def _validation_inputs(args: argparse.Namespace) -> tuple[dict[str, Any], str, P
 
 def _made_by(agent: str | None, geometry: str, surrogate: str, mesh: str | None) -> dict[str, Any]:
     """What makes a validation's episodes: the agent file's SHA-256, the surrogate's dataset hash, the mesh."""
-    import hashlib
-    from importlib import resources
-
-    from forgerl.rl.agent_file import SHIPPED
+    from forgerl.rl.agent_file import agent_hash
     from forgerl.surrogate.artifact import resolve
 
-    data = (Path(agent).read_bytes() if agent is not None
-            else resources.files("forgerl.rl").joinpath("agents", SHIPPED[geometry]).read_bytes())
-    return {"agent_sha256": hashlib.sha256(data).hexdigest(),
+    return {"agent_sha256": agent_hash(agent, geometry),
             "surrogate_dataset_hash": resolve(surrogate, geometry).dataset_hash, "mesh": mesh}
 
 

@@ -40,6 +40,13 @@ def _teacher_actions(env: Any, teachers: list[Any], sigma_mpa: np.ndarray) -> np
     return actions
 
 
+def _new_teacher(rng: np.random.Generator, geometry: Any) -> Any:
+    """A privileged PID for one episode, its goal drawn in ``TEACHER_GOALS_MPA``."""
+    teacher = privileged_pid(goal_mpa=float(rng.uniform(*TEACHER_GOALS_MPA)))
+    teacher.reset(geometry)
+    return teacher
+
+
 def fill_with_teacher(model: Any, env: VecEnv, transitions: int, noise: float, seed: int) -> int:
     """Run the teacher (module docstring) on ``env`` until ``transitions`` are in ``model.replay_buffer``.
 
@@ -52,9 +59,7 @@ def fill_with_teacher(model: Any, env: VecEnv, transitions: int, noise: float, s
     """
     rng = np.random.default_rng(seed)
     base = env.unwrapped
-    teachers = [privileged_pid(goal_mpa=float(rng.uniform(*TEACHER_GOALS_MPA))) for _ in range(env.num_envs)]
-    for teacher in teachers:
-        teacher.reset(base.geometry)
+    teachers = [_new_teacher(rng, base.geometry) for _ in range(env.num_envs)]
     obs = env.reset()
     sigma = np.zeros(env.num_envs)
     added = 0
@@ -65,8 +70,7 @@ def fill_with_teacher(model: Any, env: VecEnv, transitions: int, noise: float, s
         next_obs = new_obs.copy()
         for i in np.flatnonzero(dones):
             next_obs[i] = infos[i]["terminal_observation"]
-            teachers[i] = privileged_pid(goal_mpa=float(rng.uniform(*TEACHER_GOALS_MPA)))
-            teachers[i].reset(base.geometry)
+            teachers[i] = _new_teacher(rng, base.geometry)
         # σ of an ended env is its last interval's; the new episode's teacher starts from σ = 0, as at reset.
         sigma = np.where(dones, 0.0, [info["sigma_mpa"] for info in infos])
         model.replay_buffer.add(obs, next_obs, action, rewards, dones, infos)
@@ -89,10 +93,9 @@ class TeacherSeed(BaseCallback):
         super().__init__()
         self.env, self.transitions, self.noise = env, transitions, noise
         self.pretrain_steps, self.seed = pretrain_steps, seed
-        self.added = 0
 
     def _on_training_start(self) -> None:
-        self.added = fill_with_teacher(self.model, self.env, self.transitions, self.noise, self.seed)
+        fill_with_teacher(self.model, self.env, self.transitions, self.noise, self.seed)
         if self.pretrain_steps:
             self.model.train(gradient_steps=self.pretrain_steps, batch_size=self.model.batch_size)
 

@@ -190,7 +190,7 @@ def _overrides(preset: AgentPreset) -> str:
 
     base = preset_for(preset.algo, smooth=preset.smooth_penalty > 0).to_json()
     changed = {k: v for k, v in preset.to_json().items() if v != base[k]}
-    # Lists as JSON, the form --set reads them in (``--set observation_gain=[10,3,1]``).
+    # Lists as JSON, the form --set reads them in (``--set actor_layers=[64,64]``).
     return "".join(f" --set {k}={json.dumps(list(v), separators=(',', ':')) if isinstance(v, list | tuple) else v}"
                    for k, v in changed.items())
 
