@@ -94,6 +94,11 @@ POLICY_SETTINGS: dict[str, tuple[str, ...]] = {
 and a privileged-PID teacher's transitions (``forgerl.rl.demonstrations``), the recipe of the shipped agent."""
 
 
+SURROGATE_SETTINGS: dict[str, tuple[str, ...]] = {"bone": ("--force-floor", "0.05")}
+"""``train-surrogate`` settings per geometry: the bone's force error is counted relative to the force down to
+5 % of the peak, because its force before the shaft contact, which the agent reads, is ≈ 1/15 of the peak."""
+
+
 def plan(geometry: str, preset: PipelinePreset, seed: int) -> list[Stage]:
     """The stages of one run, in order."""
     mesh = ("--mesh", preset.meshes[geometry]) if geometry in preset.meshes else ()
@@ -103,7 +108,8 @@ def plan(geometry: str, preset: PipelinePreset, seed: int) -> list[Stage]:
         Stage("dataset", ("generate-dataset", *common, "--episodes", str(preset.dataset_episodes), *mesh, *workers,
                           "--out", "{out}/dataset"), "dataset"),
         Stage("surrogate", ("train-surrogate", "--seed", str(seed), "--data", "{out}/dataset", "--iterations",
-                            str(preset.surrogate_iterations), "--out", "{out}/surrogate"), "surrogate"),
+                            str(preset.surrogate_iterations), *SURROGATE_SETTINGS.get(geometry, ()), "--out",
+                            "{out}/surrogate"), "surrogate"),
         Stage("policy", ("train-policy", *common, "--algo", preset.algo, "--steps", str(preset.policy_steps),
                          *POLICY_SETTINGS.get(geometry, ()), "--surrogate", "{out}/surrogate", "--out",
                          "{out}/policy"), "policy"),

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from forgerl.errors import InputError
-from forgerl.mpc.estimator import ESTIMATION_START_STRAIN, ModelTracker, ScaleEstimator, check_window, window_for
+from forgerl.mpc.estimator import ESTIMATION_START_STRAIN, SCALE_WINDOW, ModelTracker, ScaleEstimator, check_window
 from forgerl.mpc.problem import MPCProblem, MPCSettings, shifted
 from forgerl.process import Geometry, Measurement, PressMeasurement
 
@@ -61,8 +61,8 @@ class MPC:
     :param max_solve_s: IPOPT wall-time limit per solve (s).
     :param exact_network: the whole network inside the NLP (slower) instead of its frozen heads.
     :param passes: solves per step with frozen heads (``forgerl.mpc.problem.MPCProblem``).
-    :param scale_window: intervals in the λ_global fit (``forgerl.mpc.estimator``); None: the geometry's
-        (``forgerl.mpc.estimator.window_for``).
+    :param scale_window: intervals in the λ_global fit (``forgerl.mpc.estimator``); None:
+        ``forgerl.mpc.estimator.SCALE_WINDOW``.
     """
 
     privileged = False
@@ -125,7 +125,7 @@ class MPC:
         self._geometry, self._surrogate = geometry, surrogate
         self._plan = np.zeros(self.settings.horizon)
         self._seen = 1
-        window = self.scale_window if self.scale_window is not None else window_for(geometry.name)
+        window = self.scale_window if self.scale_window is not None else SCALE_WINDOW
         self._estimator = ScaleEstimator(window)
         self._offset_mpa = 0.0
         self._solve_times_s: list[float] = []

@@ -18,15 +18,14 @@ rise the force is set by the elastic modulus, not the flow stress, and a fit the
 a systematic force error of the surrogate, which is why the error against the true λ_global is reported
 (``forgerl.rl.metrics``), not assumed zero.
 
-The window W is per geometry (``SCALE_WINDOWS``). On the cylinder a short window follows the surface's roughness
-along the stroke (the layers move the local level by up to ± 10 %), and the measured element sits where the force
-comes from. On the bone it does not: the force integrates bases and shaft at strains up to twice the measured
-group's, so the roughness the force sees in the last seconds is not the one σ sees, and a short window only
-passes that mismatch on to σ. Replayed on held-out FE rollouts of the 3D bone (the MPC's prediction of σ from
-λ̂ and the measured die history, in-range surfaces, plastic intervals), the share within ± 2 MPa is 0.77 with
-W = 10, 0.81 with 40 and 0.86 with every interval so far; knowing λ_global exactly gives 0.82 and the true
-surface 0.98: the rest is roughness that the force does not tell (``forgerl mpc-observability``; the cylinder:
-0.985 with W = 10, 0.915 with every interval).
+The window W (``SCALE_WINDOW``) is short, so λ̂ follows the surface's roughness along the stroke (the layers
+move the local level by up to ± 10 %). Replayed on FE rollouts the model never trained on (the MPC's prediction
+of σ from λ̂ and the measured die history, in-range surfaces, plastic intervals; ``forgerl mpc-observability``),
+the share within ± 2 MPa is 0.985 with W = 10 and 0.915 with every interval so far on the cylinder, 0.908 and
+0.889 on the 3D bone, where knowing λ_global exactly gives 0.81 and the true surface 0.99. The bone's rest is
+roughness that its force does not tell: the force integrates bases and shaft at strains up to twice the
+measured group's. (Against an earlier bone model whose force was 3 % off before the shaft contact, every
+interval so far had read better than W = 10, 0.86 against 0.77; that was the model's error, not the bone's.)
 """
 
 from __future__ import annotations
@@ -50,18 +49,9 @@ ESTIMATION_START_STRAIN = 0.02
 MIN_SAMPLES = 3
 """Plastic intervals needed before λ̂ leaves the prior."""
 
-SCALE_WINDOWS: dict[str, int | None] = {"cylinder": 10, "bone": None}
-"""W per geometry, intervals in the fit (module docstring); None: every plastic interval so far. The cylinder's
-10 s are a tenth of its shortest episode, far below the roughness layers' correlation along the stroke."""
-
-DEFAULT_WINDOW = 10
-"""W of a geometry that ``SCALE_WINDOWS`` does not list (a plugged-in one): the cylinder's, until
-``forgerl mpc-observability`` on its FE rollouts says otherwise."""
-
-
-def window_for(geometry_name: str) -> int | None:
-    """The geometry's W (``SCALE_WINDOWS``, else ``DEFAULT_WINDOW``)."""
-    return SCALE_WINDOWS.get(geometry_name, DEFAULT_WINDOW)
+SCALE_WINDOW = 10
+"""W, intervals in the fit (module docstring): a tenth of the shortest cylinder episode, far below the roughness
+layers' correlation along the stroke."""
 
 
 def check_window(window: int | None, name: str) -> None:

@@ -31,9 +31,9 @@ from forgerl.mpc.estimator import (
     ESTIMATION_START_STRAIN,
     MIN_SAMPLES,
     PRIOR_SCALE,
+    SCALE_WINDOW,
     ScaleEstimator,
     check_window,
-    window_for,
 )
 from forgerl.rl.metrics import PLASTIC_STRAIN
 
@@ -122,7 +122,6 @@ def observability(
             scale[piece] = replayed_scale(iv.force[piece], unit["force"][piece],
                                           end_strain[piece] >= ESTIMATION_START_STRAIN, window)
         rows[f"window {ALL if window is None else window}"] = scale * unit["sigma"]
-    default = window_for(geometry.name)
     return {
         "geometry": geometry.name,
         "model": str(model) if model is not None else "shipped",
@@ -130,6 +129,6 @@ def observability(
         "rollouts": len(iv.rollout_ids),
         "rollouts_in_range": int(len(np.unique(iv.row[in_range]))),
         "plastic_intervals": int(counted.sum()),
-        "default_window": ALL if default is None else default,
+        "default_window": SCALE_WINDOW,
         "rows": {name: _figures(prediction[counted], sigma[counted]) for name, prediction in rows.items()},
     }

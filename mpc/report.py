@@ -36,8 +36,9 @@ REPORT_CONTROLLERS = ("constant-rate", "fixed", "pid", "ddpg", "mpc", "privilege
 ARTIFACT_ARGUMENTS = {"mpc": "model", "privileged-mpc": "model", "ddpg": "agent"}
 """Controllers that load a learned file, and the argument naming it: their cache key holds the file's hash."""
 
-CACHE_VERSION = 3
-"""Bumped when what an episode record holds changes, so old cache files are not read as new ones."""
+CACHE_VERSION = 4
+"""Bumped when what an episode record holds changes, or a default that shapes an episode (the MPC's λ window),
+so old cache files are not read as new ones."""
 
 STRESS_TIME_S = 100.0
 """The paper's σ-at-100-s figure (Figs. 27–28): σ of the interval ending nearest 100 s, the last one when the

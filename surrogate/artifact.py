@@ -38,11 +38,13 @@ def regenerate_command(dataset_config: dict[str, Any], settings: dict[str, Any])
         f" --mesh {value}" if key == "mesh" else f" --backend-arg {key}={value}"
         for key, value in sorted((dataset_config.get("backend_kwargs") or {}).items()) if value is not None
     )
+    floor = settings.get("force_floor", 1.0)
+    fit_options = "" if floor == 1.0 else f" --force-floor {floor:g}"
     return (
         f"forgerl generate-dataset --geometry {g} --episodes {dataset_config['episodes']} "
         f"--seed {dataset_config['seed']}{backend} --workers 2 --out runs/ds_{g} && "
         f"forgerl train-surrogate --data runs/ds_{g} --family {settings['family']} --seed {settings['seed']} "
-        f"--iterations {settings['iterations']} --out runs/surrogate_{g}"
+        f"--iterations {settings['iterations']}{fit_options} --out runs/surrogate_{g}"
     )
 
 

@@ -15,6 +15,13 @@ def _configure_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=path_option, required=True, metavar="MODEL_DIR", help="run folder to create")
     p.add_argument("--family", default="grey", choices=FAMILIES, help="grey-box (default) or black-box ensemble")
     p.add_argument("--iterations", type=positive_int, default=None, help="Adam steps (default 1500 grey, 600 black)")
+    p.add_argument(
+        "--force-floor",
+        type=float,
+        default=1.0,
+        metavar="F",
+        help="grey-box force error in %% of max(|F|, F x the episode's peak), 0 < F <= 1 (default 1: %% of the peak)",
+    )
     p.add_argument("--force", action="store_true", help="replace a run already in --out")
 
 
@@ -26,7 +33,7 @@ def _run_train(args: argparse.Namespace) -> dict[str, Any]:
     from forgerl.surrogate.train import TrainSettings
 
     iterations = args.iterations or DEFAULT_ITERATIONS[args.family]
-    settings = TrainSettings(family=args.family, iterations=iterations, seed=args.seed)
+    settings = TrainSettings(family=args.family, iterations=iterations, seed=args.seed, force_floor=args.force_floor)
     return train_run(args.data, args.out, settings, force=args.force, progress=not args.json)
 
 

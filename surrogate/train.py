@@ -4,8 +4,8 @@ Grey-box: the model's heads depend only on (d, v, dt), not on its state, so a wh
 batched evaluation — the state at each interval's start is the exclusive cumulative sum of the strain
 increments — and the loss is the *open-loop* error over whole episodes, the figure that matters, not a
 one-step proxy. The loss sums the squared group-stress error (MPa²), the force error in percent of the
-episode's peak force (%²) and the governing group's plastic-strain error (in 0.01, weighted 0.3) where the FE
-stored it.
+larger of the FE's force and ``force_floor`` × the episode's peak force (%²) and the governing group's
+plastic-strain error (in 0.01, weighted 0.3) where the FE stored it.
 
 Black-box: one-step fit (teacher forcing on the FE's previous σ and F, perturbed by noise of 0.5 MPa and 0.5 %
 of the force scale so that the autoregressive rollout recovers from its own errors), Gaussian negative
@@ -49,6 +49,9 @@ class TrainSettings:
     :param force_points: K, the grey-box's force points.
     :param ensemble: M, the black-box's members.
     :param seed: seed of the initial weights, the bootstrap and the split.
+    :param force_floor: the grey-box's force error is counted in % of max(|F|, force_floor × the episode's peak
+        force), 0 < force_floor ≤ 1. At 1 it is % of the peak; smaller counts the small forces relative to
+        themselves — the bone's force before the shaft contact is ≈ 1/15 of its peak, and a policy reads it.
     """
 
     family: str = "grey"
@@ -58,6 +61,7 @@ class TrainSettings:
     force_points: int = 4
     ensemble: int = 5
     seed: int = 0
+    force_floor: float = 1.0
 
     def __post_init__(self) -> None:
         if self.family not in M.FAMILIES:
@@ -68,6 +72,11 @@ class TrainSettings:
                 raise InputError(f"{name} = {value!r} is not allowed; it must be an integer in 1 … 100000")
         if not 0.0 < self.learning_rate <= 1.0:
             raise InputError(f"learning rate {self.learning_rate!r} is not allowed; it must be in (0, 1]")
+        if not 0.0 < self.force_floor <= 1.0:
+            raise InputError(
+                f"force floor {self.force_floor!r} is not allowed; it must be in (0, 1] (the fraction of the "
+                "episode's peak force below which the force error stops being relative to the force)"
+            )
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -151,11 +160,16 @@ def grey_open_loop(s: M.Structure, w: dict[str, torch.Tensor], t: TorchIntervals
     return M.grey_outputs(s, TorchOps, start, heads, kin, t.dt, t.lookup)
 
 
-def grey_loss(s: M.Structure, w: dict[str, torch.Tensor], t: TorchIntervals) -> torch.Tensor:
+def force_error_pct(force: torch.Tensor, t: TorchIntervals, force_floor: float) -> torch.Tensor:
+    """Force error (%) of each interval against max(|F_FE|, force_floor × the episode's peak force)."""
+    return 100.0 * (force - t.force) / torch.maximum(t.force.abs(), force_floor * t.peak_force)
+
+
+def grey_loss(s: M.Structure, w: dict[str, torch.Tensor], t: TorchIntervals, force_floor: float) -> torch.Tensor:
     """The grey-box loss of the module docstring."""
     end, groups, force = grey_open_loop(s, w, t)
     stress = ((groups - t.groups) ** 2).sum(dim=0).mean()
-    force_term = ((100.0 * (force - t.force) / t.peak_force) ** 2).mean()
+    force_term = (force_error_pct(force, t, force_floor) ** 2).mean()
     governing_end = end.gather(0, t.governing[None])
     strain = ((100.0 * (governing_end - t.strain)) ** 2 * t.strain_known).mean()
     return stress + force_term + 0.3 * strain
@@ -229,7 +243,7 @@ def fit(
     for iteration in bar:
         optimiser.zero_grad()
         if structure.family == "grey":
-            loss = grey_loss(structure, weights, data)
+            loss = grey_loss(structure, weights, data, settings.force_floor)
         else:
             loss = black_loss(structure, weights, data, noise, bootstrap)
         loss.backward()

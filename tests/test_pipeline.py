@@ -62,6 +62,15 @@ def test_the_bone_policy_stage_trains_with_the_shipped_agents_settings():
     assert preset.n_envs == 128 and preset.teacher_transitions > 0 and preset.pretrain_steps > 0
 
 
+def test_the_bone_surrogate_stage_counts_the_force_as_the_shipped_bone_surrogate_does():
+    from forgerl.cli import _commands, build_parser
+    from forgerl.surrogate.artifact import resolve
+
+    argv = next(s for s in plan("bone", PRESETS["quick"], 7) if s.name == "surrogate").resolved("somewhere")
+    shipped = resolve("shipped", "bone").meta["settings"]
+    assert build_parser(_commands()).parse_args(argv).force_floor == shipped["force_floor"] < 1.0
+
+
 def test_rerun_skips_done_stages_and_restarts_the_stopped_one(tmp_path, monkeypatch):
     out = tmp_path / "run"
     stopped = Recorder(fail_on="train-policy")

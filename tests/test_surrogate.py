@@ -217,6 +217,22 @@ def test_force_error_is_stated_against_the_peak_and_against_the_current_force(ti
     assert 0.0 < table["force_rms_pct_of_peak"] < 2.0
 
 
+def test_the_force_loss_is_relative_above_its_floor(tiny_dataset):
+    """With a force floor f the training loss counts a 2 % force error as 2 % wherever |F| ≥ f × the episode's
+    peak and as 2 |F| / (f × peak) below; at f = 1 it is the error in % of the peak, as before the option."""
+    from forgerl.surrogate import data as D
+    from forgerl.surrogate.train import force_error_pct, to_torch
+
+    dataset, geometry = D.load(tiny_dataset)
+    t = to_torch(D.intervals(dataset, geometry, [r["rollout_id"] for r in dataset.rollouts][:3]))
+    force, peak = t.force.abs().numpy()[0], t.peak_force.numpy()[0]
+    for floor in (1.0, 0.2, 0.02):
+        error = force_error_pct(1.02 * t.force, t, floor).abs().numpy()[0]
+        np.testing.assert_allclose(error, 2.0 * force / np.maximum(force, floor * peak), rtol=1e-12)
+        assert np.all(error[force >= floor * peak] == pytest.approx(2.0, rel=1e-12))
+    assert (force < 0.2 * peak).any() and (force >= 0.2 * peak).any()  # both sides of the floor are exercised
+
+
 def test_small_fit_reaches_the_stated_error(tiny_dataset, tmp_path):
     figures = train_run(tiny_dataset, tmp_path / "run", TrainSettings(iterations=300, seed=1), progress=False)
     held = figures["held_out"]["all"]
@@ -249,6 +265,10 @@ def test_train_command_bad_input(tiny_dataset, tmp_path):
     assert (tmp_path / "file").read_text() == "x"
     assert_usage_error(run_cli("eval-surrogate", str(tmp_path / "nothing"), "--data", str(tiny_dataset)),
                        "no surrogate at")
+    for floor in ("0", "1.5", "-0.1"):
+        assert_usage_error(run_cli("train-surrogate", "--data", str(tiny_dataset), "--out", str(tmp_path / "o"),
+                                   "--force-floor", floor), "force floor")
+    assert not (tmp_path / "o").exists()
 
 
 def test_the_regenerate_command_names_the_fe_model_and_mesh_of_its_dataset():
@@ -258,6 +278,9 @@ def test_the_regenerate_command_names_the_fe_model_and_mesh_of_its_dataset():
                                              backend_kwargs={"mesh": "16x3x3"}).to_json())
     command = regenerate_command(config, {"family": "grey", "seed": 0, "iterations": 1500})
     assert "--backend-arg model=3d" in command and "--mesh 16x3x3" in command and "--episodes 80" in command
+    assert "--force-floor" not in command  # the default, so older models' commands read as they did
+    floored = regenerate_command(config, {"family": "grey", "seed": 0, "iterations": 1500, "force_floor": 0.05})
+    assert "--force-floor 0.05 " in floored
     homogeneous = normalised_config(DatasetConfig(geometry="cylinder", episodes=4, backend="homogeneous").to_json())
     assert "--backend homogeneous --backend-arg stress_factor=1.0" in regenerate_command(
         homogeneous, {"family": "grey", "seed": 0, "iterations": 10})
@@ -266,3 +289,4 @@ def test_the_regenerate_command_names_the_fe_model_and_mesh_of_its_dataset():
     args = build_parser(_commands()).parse_args(command.split(" && ")[0].split()[1:])
     backend, kwargs = backend_from_args(args)
     assert normalised_config({**config, "backend": backend, "backend_kwargs": kwargs}) == config
+    assert build_parser(_commands()).parse_args(floored.split(" && ")[1].split()[1:]).force_floor == 0.05
