@@ -10,6 +10,7 @@ InputError naming both values.
 
 from __future__ import annotations
 
+import hashlib
 import io
 from functools import lru_cache
 from importlib import resources
@@ -61,8 +62,6 @@ def _shipped_resource(geometry_name: str) -> Any:
 def agent_hash(agent: str | Path | None, geometry_name: str) -> str:
     """SHA-256 of the agent zip an agent argument loads (a zip, a run folder, or None / ``"shipped"``: the shipped
     one); "missing" when there is none (whoever loads it then fails with the loader's reason)."""
-    import hashlib
-
     if agent is None or str(agent) == "shipped":
         resource = _shipped_resource(geometry_name)
         return hashlib.sha256(resource.read_bytes()).hexdigest() if resource.is_file() else "missing"

@@ -82,10 +82,11 @@ def _episode_errors(iv: Intervals, prediction: dict[str, np.ndarray]) -> list[di
     sigma = iv.sigma()
     rows = []
     for i, piece in enumerate(iv.episode_slices()):
-        peak = max(float(np.abs(iv.force[piece]).max()), 1e-9)
         force = iv.force[piece]
+        error = prediction["force"][piece] - force
+        peak = max(float(np.abs(force).max()), 1e-9)
         loaded = np.abs(force) >= RELATIVE_FORCE_FLOOR * peak
-        relative = 100.0 * (prediction["force"][piece][loaded] - force[loaded]) / np.abs(force[loaded])
+        relative = 100.0 * error[loaded] / np.abs(force[loaded])
         rows.append(
             {
                 "rollout_id": int(iv.rollout_ids[i]),
@@ -93,7 +94,7 @@ def _episode_errors(iv: Intervals, prediction: dict[str, np.ndarray]) -> list[di
                 "family": str(iv.family[i]),
                 "intervals": int(piece.stop - piece.start),
                 "sigma_sq": float(np.sum((prediction["sigma"][piece] - sigma[piece]) ** 2)),
-                "force_sq_pct": float(np.sum((100.0 * (prediction["force"][piece] - iv.force[piece]) / peak) ** 2)),
+                "force_sq_pct": float(np.sum((100.0 * error / peak) ** 2)),
                 "force_relative_sq_pct": float(np.sum(relative**2)),
                 "loaded_intervals": int(loaded.sum()),
                 "ood_share": float(np.mean(prediction["ood"][piece])) if "ood" in prediction else 0.0,
