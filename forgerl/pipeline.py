@@ -88,10 +88,12 @@ class Stage:
 
 
 POLICY_SETTINGS: dict[str, tuple[str, ...]] = {
-    "bone": ("--set", "n_envs=128", "--set", "teacher_transitions=200000", "--set", "pretrain_steps=10000"),
+    "bone": ("--set", "n_envs=128", "--set", "teacher_transitions=200000", "--set", "pretrain_steps=10000",
+             "--set", 'extra={"ent_coef":"auto","target_entropy":-3}'),
 }
 """``train-policy`` settings per geometry beyond the algorithm's preset: the bone's agent learns from 128 envs
-and a privileged-PID teacher's transitions (``forgerl.rl.demonstrations``), the recipe of the shipped agent."""
+and a privileged-PID teacher's transitions (``forgerl.rl.demonstrations``) with SAC's entropy target at −3
+(``forgerl.rl.presets``), the recipe of the shipped agent."""
 
 
 SURROGATE_SETTINGS: dict[str, tuple[str, ...]] = {"bone": ("--force-floor", "0.05")}

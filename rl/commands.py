@@ -134,15 +134,12 @@ def _configure_train(p: argparse.ArgumentParser) -> None:
 
 
 def _run_train(args: argparse.Namespace) -> dict[str, Any]:
-    from forgerl.registry import parse_arguments
-    from forgerl.rl.presets import preset_for
+    from forgerl.rl.presets import preset_from_flags
     from forgerl.rl.train import train_run
 
     if args.geometry not in GEOMETRIES:
         raise InputError(f"--geometry {args.geometry!r} is not allowed; allowed: {', '.join(GEOMETRIES)}")
-    overrides = {k: tuple(v) if isinstance(v, list) else v
-                 for k, v in parse_arguments(args.preset_args, "--set").items()}
-    preset = preset_for(args.algo, smooth=args.smooth, **overrides)
+    preset = preset_from_flags(args.algo, args.smooth, args.preset_args)
     return train_run(args.geometry, preset, args.out, surrogate=args.surrogate, episodes=args.episodes,
                      steps=args.steps, seed=args.seed, progress=not args.json)
 
@@ -238,18 +235,18 @@ def _validation_plots(args: argparse.Namespace, runs: dict[str, Any], figures: d
         scales, sigma = P.sigma_arrays(runs)
         name = f"fig{P.FIGURES[g]['histogram']}_{g}_sigma100_histogram_{args.protocol}.png"
         P.plot_sigma_histogram(sigma, g, args.plot / name)
-        written.append(name)
+        written.append(str(args.plot / name))
         if args.protocol == "range":
             name = f"fig{P.FIGURES[g]['range']}_{g}_sigma100_vs_scale.png"
             P.plot_sigma_range(scales, sigma, figures["agent_fe"]["held_range"], g, args.plot / name)
-            written.append(name)
+            written.append(str(args.plot / name))
     # A run folder's log, or the log beside an agent zip of a run folder.
     agent = Path(args.agent)
     log = (agent if agent.is_dir() else agent.parent) / "training.csv"
     if log.is_file():
         name = f"fig{P.FIGURES[g]['training']}_{g}_training.png"
         P.plot_training(P.read_training_log(log), g, SAVE_CRITERION[g], args.plot / name)
-        written.append(name)
+        written.append(str(args.plot / name))
     return written
 
 

@@ -48,6 +48,11 @@ What the paper's values leave open, and the choices made here (they decide the w
   buffer with 200 k transitions of a noisy privileged PID on the surrogate and 10 k gradient steps on them
   before the first interaction (``forgerl.rl.demonstrations``) passed the bone's criterion of 800 within
   ≈ 10 min. The agent still observes (F, v, d) only; the teacher reads σ during training, as the reward does.
+- **SAC's entropy target on the bone (``extra={"ent_coef": "auto", "target_entropy": -3}``)**: with SB3's
+  default target (−1, the action's dimension; a policy spread of ≈ 9 % of the press limit per interval) the
+  bone agent held σ 2–4 MPa under the band, as a margin against the −30 above it would, which its own
+  action noise calls for during training; at −3 (≈ 1 %) it holds more of the band on the same surrogate,
+  teacher and seed, at −5 less than at −3 (the README's policy section has the figures).
 - **Reward scale**: the agent learns from 0.01 × the paper's reward (logs and the criterion use the
   paper's): critic targets of order ±10 instead of ±1000 are reached within a few hundred Adam steps from
   the default initialisation; a positive scale leaves the optimal policy unchanged.
@@ -55,6 +60,7 @@ What the paper's values leave open, and the choices made here (they decide the w
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
@@ -64,6 +70,7 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import VecEnv
 
 from forgerl.errors import InputError
+from forgerl.registry import parse_arguments
 
 ALGORITHMS = ("ddpg", "td3", "sac")
 """The algorithms ``train-policy --algo`` offers."""
@@ -168,6 +175,13 @@ def preset_for(algo: str, smooth: bool = False, **overrides: Any) -> AgentPreset
         raise InputError(f"unknown preset field(s) {', '.join(unknown)}; allowed: {allowed}")
     preset = replace(PRESETS[algo], **overrides)
     return replace(preset, smooth_penalty=SMOOTH_PENALTY) if smooth and preset.smooth_penalty == 0 else preset
+
+
+def preset_from_flags(algo: str, smooth: bool, assignments: Iterable[str] | None) -> AgentPreset:
+    """The preset of ``train-policy``'s ``--algo``, ``--smooth`` and ``--set FIELD=VALUE`` flags (JSON lists
+    become the dataclass's tuples)."""
+    overrides = {k: tuple(v) if isinstance(v, list) else v for k, v in parse_arguments(assignments, "--set").items()}
+    return preset_for(algo, smooth=smooth, **overrides)
 
 
 class DecayingOUNoise(OrnsteinUhlenbeckActionNoise):

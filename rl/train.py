@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import csv
 import json
+import shlex
 import signal
 import sys
 import time
@@ -190,9 +191,13 @@ def _overrides(preset: AgentPreset) -> str:
 
     base = preset_for(preset.algo, smooth=preset.smooth_penalty > 0).to_json()
     changed = {k: v for k, v in preset.to_json().items() if v != base[k]}
-    # Lists as JSON, the form --set reads them in (``--set actor_layers=[64,64]``).
-    return "".join(f" --set {k}={json.dumps(list(v), separators=(',', ':')) if isinstance(v, list | tuple) else v}"
-                   for k, v in changed.items())
+    # Lists and dicts as JSON, the form --set reads them in, shell-quoted so the command can be pasted.
+    return "".join(f" --set {shlex.quote(f'{k}={_flag_value(v)}')}" for k, v in changed.items())
+
+
+def _flag_value(value: Any) -> str:
+    """A preset value as ``--set`` reads it: compact JSON (lists, dicts, numbers, booleans), text as written."""
+    return value if isinstance(value, str) else json.dumps(value, separators=(",", ":"))
 
 
 def train_run(

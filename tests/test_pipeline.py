@@ -53,13 +53,16 @@ def test_plan_chains_every_stage_on_the_previous_ones_output():
 
 
 def test_the_bone_policy_stage_trains_with_the_shipped_agents_settings():
-    from forgerl.registry import parse_arguments
-    from forgerl.rl.presets import preset_for
+    from forgerl.process import BONE
+    from forgerl.rl.agent_file import load_agent
+    from forgerl.rl.presets import preset_from_flags
 
     policy = next(s for s in plan("bone", PRESETS["quick"], 7) if s.name == "policy").argv
     sets = [policy[i + 1] for i, a in enumerate(policy) if a == "--set"]
-    preset = preset_for("sac", **parse_arguments(sets, "--set"))
+    preset = preset_from_flags(policy[policy.index("--algo") + 1], "--smooth" in policy, sets)
     assert preset.n_envs == 128 and preset.teacher_transitions > 0 and preset.pretrain_steps > 0
+    _, record = load_agent(None, BONE)
+    assert json.loads(json.dumps(preset.to_json())) == json.loads(json.dumps(record["preset"]))
 
 
 def test_the_bone_surrogate_stage_counts_the_force_as_the_shipped_bone_surrogate_does():

@@ -269,3 +269,37 @@ def test_a_short_seeded_sac_run_on_the_shipped_surrogate_learns_to_stop_reversin
     first, last = rewards[:30], rewards[-30:]
     assert last.mean() > first.mean() + 1000
     assert (last <= -1000).mean() < 0.5 < (first <= -1000).mean()
+
+
+def test_the_recorded_command_reads_back_into_the_same_preset_through_a_shell():
+    """Dicts, lists, floats and booleans round-trip: the recorded ``--set`` flags, split as a shell splits
+    them, give back the preset that ran (a Python repr of a dict would not parse, and unquoted JSON would
+    be split by the shell)."""
+    import shlex
+
+    from forgerl.rl.presets import preset_from_flags
+    from forgerl.rl.train import _overrides
+
+    preset = preset_for("sac", actor_layers=(64, 64), tau=0.003, n_envs=16,
+                        extra={"ent_coef": "auto", "target_entropy": -3})
+    words = shlex.split(_overrides(preset))
+    assert words[::2] == ["--set"] * 4 and "extra={\"ent_coef\":\"auto\",\"target_entropy\":-3}" in words
+    assert preset_from_flags("sac", False, words[1::2]) == preset
+    assert _overrides(preset_for("sac")) == ""
+
+
+def test_validation_plots_are_listed_by_the_paths_they_were_written_to(tmp_path, short_run, surrogate_file):
+    """Figs. 21, 22 and 17 of a range run: each listed path is the file written into --plot DIR."""
+    from pathlib import Path
+
+    out, _ = short_run
+    result = run_cli("validate-policy", str(out), "--geometry", "cylinder", "--protocol", "range", "--surfaces", "2",
+                     "--mesh", "10x16", "--surrogate", str(surrogate_file), "--out", str(tmp_path / "cache"),
+                     "--plot", str(tmp_path / "figs"), "--json")
+    assert result.returncode == 0, result.stderr
+    plots = json.loads(result.stdout)["plots"]
+    assert sorted(Path(p).name for p in plots) == ["fig17_cylinder_training.png",
+                                                   "fig21_cylinder_sigma100_histogram_range.png",
+                                                   "fig22_cylinder_sigma100_vs_scale.png"]
+    for path in plots:
+        assert Path(path).parent == tmp_path / "figs" and Path(path).stat().st_size > 10_000
