@@ -51,8 +51,9 @@ What the paper's values leave open, and the choices made here (they decide the w
 - **SAC's entropy target on the bone (``extra={"ent_coef": "auto", "target_entropy": -3}``)**: with SB3's
   default target (−1, the action's dimension; a policy spread of ≈ 9 % of the press limit per interval) the
   bone agent held σ 2–4 MPa under the band, the margin against the −30 above it that a policy this noisy
-  needs during training; at −3 (≈ 1 %) it holds more of the band on the same surrogate, teacher and seed,
-  at −5 less than at −3 (the README's policy section has the figures).
+  needs during training; at −3 (≈ 1 %) it held more of the band on the same surrogate, teacher and seed 3,
+  at −5 less than at −3. On seed 4 the order of −1 and −3 is reversed, so this is the shipped agent's
+  setting, not a measured rule (the README's policy section has the figures).
 - **Reward scale**: the agent learns from 0.01 × the paper's reward (logs and the criterion use the
   paper's): critic targets of order ±10 instead of ±1000 are reached within a few hundred Adam steps from
   the default initialisation; a positive scale leaves the optimal policy unchanged.
