@@ -233,20 +233,20 @@ def _validation_plots(args: argparse.Namespace, runs: dict[str, Any], figures: d
         written += plot_evaluation(runs["agent_fe"], args.plot)
     else:
         scales, sigma = P.sigma_arrays(runs)
-        name = f"fig{P.FIGURES[g]['histogram']}_{g}_sigma100_histogram_{args.protocol}.png"
-        P.plot_sigma_histogram(sigma, g, args.plot / name)
-        written.append(str(args.plot / name))
+        path = args.plot / f"fig{P.FIGURES[g]['histogram']}_{g}_sigma100_histogram_{args.protocol}.png"
+        P.plot_sigma_histogram(sigma, g, path)
+        written.append(str(path))
         if args.protocol == "range":
-            name = f"fig{P.FIGURES[g]['range']}_{g}_sigma100_vs_scale.png"
-            P.plot_sigma_range(scales, sigma, figures["agent_fe"]["held_range"], g, args.plot / name)
-            written.append(str(args.plot / name))
+            path = args.plot / f"fig{P.FIGURES[g]['range']}_{g}_sigma100_vs_scale.png"
+            P.plot_sigma_range(scales, sigma, figures["agent_fe"]["held_range"], g, path)
+            written.append(str(path))
     # A run folder's log, or the log beside an agent zip of a run folder.
     agent = Path(args.agent)
     log = (agent if agent.is_dir() else agent.parent) / "training.csv"
     if log.is_file():
-        name = f"fig{P.FIGURES[g]['training']}_{g}_training.png"
-        P.plot_training(P.read_training_log(log), g, SAVE_CRITERION[g], args.plot / name)
-        written.append(str(args.plot / name))
+        path = args.plot / f"fig{P.FIGURES[g]['training']}_{g}_training.png"
+        P.plot_training(P.read_training_log(log), g, SAVE_CRITERION[g], path)
+        written.append(str(path))
     return written
 
 

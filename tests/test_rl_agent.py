@@ -272,7 +272,7 @@ def test_a_short_seeded_sac_run_on_the_shipped_surrogate_learns_to_stop_reversin
 
 
 def test_the_recorded_command_reads_back_into_the_same_preset_through_a_shell():
-    """Dicts, lists, floats and booleans round-trip: the recorded ``--set`` flags, split as a shell splits
+    """Dicts, lists, floats and ints round-trip: the recorded ``--set`` flags, split as a shell splits
     them, give back the preset that ran (a Python repr of a dict would not parse, and unquoted JSON would
     be split by the shell)."""
     import shlex
