@@ -81,29 +81,6 @@ class ReportTask:
         return f"{self.evaluation.controller}_{self.evaluation.surface_seed}_{self.key}.json"
 
 
-def _file_hash(data: bytes | None) -> str:
-    return hashlib.sha256(data).hexdigest() if data is not None else "missing"
-
-
-def _shipped_hash(package: str, folder: str, name: str | None) -> str:
-    """SHA-256 of a file shipped inside ``package/folder`` ("missing" when there is none)."""
-    from importlib import resources
-
-    resource = resources.files(package).joinpath(folder, name or "-")
-    return _file_hash(resource.read_bytes() if resource.is_file() else None)
-
-
-def model_hash(model: str | None, geometry: str) -> str:
-    """SHA-256 of the surrogate file the MPCs load (a path, a run folder, or the shipped one); "missing" when it
-    cannot be found (the MPC rows then fail with the loader's reason)."""
-    from forgerl.surrogate.artifact import MODEL_FILE, SHIPPED
-
-    if model is None or str(model) == "shipped":
-        return _shipped_hash("forgerl.surrogate", "models", SHIPPED.get(geometry))
-    path = Path(model) / MODEL_FILE if Path(model).is_dir() else Path(model)
-    return _file_hash(path.read_bytes() if path.is_file() else None)
-
-
 def report_surfaces(surfaces: str, seed: int) -> list[tuple[int, float]]:
     """(surface seed, λ_global) of the report: ``test`` = the five test scales, ``N`` = N random ones in the
     training range, both with seeds from ``surface_seeds(seed, n)``."""
@@ -169,6 +146,7 @@ def report_tasks(
     """
     from forgerl.registry import CONTROLLERS
     from forgerl.rl.agent_file import agent_hash
+    from forgerl.surrogate.artifact import model_hash
 
     tasks: dict[str, list[ReportTask]] = {}
     files = {"model": (model, model_hash(model, geometry)), "agent": (agent, agent_hash(agent, geometry))}

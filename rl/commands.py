@@ -180,12 +180,12 @@ def _validation_inputs(args: argparse.Namespace) -> tuple[dict[str, Any], str, P
 
 
 def _made_by(agent: str | None, geometry: str, surrogate: str, mesh: str | None) -> dict[str, Any]:
-    """What makes a validation's episodes: the agent file's SHA-256, the surrogate's dataset hash, the mesh."""
+    """What makes a validation's episodes: the agent file's SHA-256, the surrogate file's SHA-256, the mesh."""
     from forgerl.rl.agent_file import agent_hash
-    from forgerl.surrogate.artifact import resolve
+    from forgerl.surrogate.artifact import model_hash
 
-    return {"agent_sha256": agent_hash(agent, geometry),
-            "surrogate_dataset_hash": resolve(surrogate, geometry).dataset_hash, "mesh": mesh}
+    return {"agent_sha256": agent_hash(agent, geometry), "surrogate_sha256": model_hash(surrogate, geometry),
+            "mesh": mesh}
 
 
 def _run_validate(args: argparse.Namespace) -> dict[str, Any]:

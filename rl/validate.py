@@ -15,7 +15,7 @@ Resumable: every episode's trajectory is written into the cache folder as it arr
 (``<cache>/<protocol>_seed<S>/<backend>_<controller>/<index>.pkl``, pickles of ``forgerl.episode.Trajectory``
 written atomically), and a rerun only runs the missing ones. A cached file is checked against the surface
 (seed and λ) it must hold, and the folder's ``made_by.json`` against what makes the episodes now (the
-agent file's SHA-256, the surrogate's dataset hash, the FE mesh): a rerun with another agent into the same
+agent file's SHA-256, the surrogate file's SHA-256, the FE mesh): a rerun with another agent into the same
 folder is refused instead of mixing its episodes with the cached ones.
 """
 

@@ -9,6 +9,7 @@ both, never a silently wrong model.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 from dataclasses import asdict, dataclass, field
@@ -128,6 +129,18 @@ def load(path: str | Path, geometry: str | None = None) -> Surrogate:
     if not path.is_file():
         raise InputError(f"no surrogate at {path} (a model file or a train-surrogate run folder is expected)")
     return _parse(path, str(path), geometry)
+
+
+def model_hash(model: str | Path | None, geometry: str) -> str:
+    """SHA-256 of the file ``resolve(model, geometry)`` loads (a path, a run folder, or the shipped one);
+    "missing" when there is none (whoever loads it then fails with the loader's reason)."""
+    if model is None or str(model) == "shipped":
+        resource = resources.files("forgerl.surrogate").joinpath("models", SHIPPED.get(geometry, "-"))
+        data = resource.read_bytes() if resource.is_file() else None
+    else:
+        path = Path(model) / MODEL_FILE if Path(model).is_dir() else Path(model)
+        data = path.read_bytes() if path.is_file() else None
+    return hashlib.sha256(data).hexdigest() if data is not None else "missing"
 
 
 def load_shipped(geometry: str) -> Surrogate:

@@ -1,6 +1,7 @@
 """The agent: the paper's add-join critic, presets, training runs, the agent file, the controller, the
 validation rules and the CLI's bad-input paths."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -226,7 +227,7 @@ def test_a_validation_cache_made_by_another_agent_is_refused(tmp_path, short_run
     from forgerl.rl.validate import check_made_by
 
     folder = tmp_path / "cache" / "random_seed0"
-    made_by = {"agent_sha256": "a" * 64, "surrogate_dataset_hash": "b" * 64, "mesh": None}
+    made_by = {"agent_sha256": "a" * 64, "surrogate_sha256": "b" * 64, "mesh": None}
     check_made_by(folder, made_by)
     check_made_by(folder, made_by)  # the same agent resumes
     with pytest.raises(InputError, match="another mesh .*None, now '10x16'"):
@@ -235,8 +236,30 @@ def test_a_validation_cache_made_by_another_agent_is_refused(tmp_path, short_run
     out, _ = short_run
     result = run_cli("validate-policy", str(out / LAST), "--geometry", "cylinder", "--protocol", "random",
                      "--surfaces", "1", "--surrogate", str(surrogate_file), "--out", str(tmp_path / "cache"))
-    assert_usage_error(result, "holds episodes made with another agent_sha256, surrogate_dataset_hash")
+    assert_usage_error(result, "holds episodes made with another agent_sha256, surrogate_sha256")
     assert json.loads((folder / "made_by.json").read_text()) == made_by  # the old record is kept
+
+
+def test_a_validation_cache_tells_apart_surrogates_trained_on_the_same_dataset(tmp_path, short_run, surrogate_file):
+    """Two models fitted to one dataset (other iterations, another force floor) share its hash but not their
+    episodes: the stamp holds the model file's SHA-256."""
+    from forgerl.rl.commands import _made_by
+    from forgerl.rl.validate import check_made_by
+    from forgerl.surrogate.artifact import load
+
+    out, _ = short_run
+    fitted = load(surrogate_file)
+    settings = {**fitted.meta.get("settings", {}), "iterations": 1}
+    refit = dataclasses.replace(fitted, meta={**fitted.meta, "settings": settings})
+    refit.save(tmp_path / "refit.npz")
+    assert load(tmp_path / "refit.npz").dataset_hash == fitted.dataset_hash
+    first, second = (_made_by(str(out / LAST), "cylinder", str(path), None)
+                     for path in (surrogate_file, tmp_path / "refit.npz"))
+    assert first["agent_sha256"] == second["agent_sha256"]
+    assert first["surrogate_sha256"] != second["surrogate_sha256"]
+    check_made_by(tmp_path / "cache", first)
+    with pytest.raises(InputError, match="another surrogate_sha256"):
+        check_made_by(tmp_path / "cache", second)
 
 
 def test_train_policy_command_runs_and_records_the_settings(tmp_path, surrogate_file):
