@@ -40,10 +40,10 @@ class PipelinePreset:
 
     :param meshes: FE mesh ``NRxNZ`` of the dataset, the validation and the report, per geometry (a geometry
         not listed: its default mesh).
-    :param dataset_episodes: FE rollouts of the dataset.
-    :param surrogate_iterations: Adam steps of the grey-box surrogate.
+    :param dataset_episodes: FE rollouts of the dataset, per geometry.
+    :param surrogate_iterations: Adam steps of the grey-box surrogate, per geometry.
     :param algo: the agent's algorithm (``ddpg``, ``td3``, ``sac``).
-    :param policy_steps: env transitions of the agent's training on the surrogate.
+    :param policy_steps: env transitions of the agent's training on the surrogate, per geometry.
     :param random_surfaces: surfaces of the validation's ``random`` protocol.
     :param range_surfaces: surfaces of the validation's ``range`` protocol.
     :param report_surfaces: ``test`` or a number of random surfaces for the report.
@@ -52,10 +52,10 @@ class PipelinePreset:
     """
 
     meshes: dict[str, str]
-    dataset_episodes: int
-    surrogate_iterations: int
+    dataset_episodes: dict[str, int]
+    surrogate_iterations: dict[str, int]
     algo: str
-    policy_steps: int
+    policy_steps: dict[str, int]
     random_surfaces: int
     range_surfaces: int
     report_surfaces: str
@@ -64,15 +64,20 @@ class PipelinePreset:
 
 
 PRESETS: dict[str, PipelinePreset] = {
-    "quick": PipelinePreset(meshes={"cylinder": "10x16", "bone": "12x2x2"}, dataset_episodes=40,
-                            surrogate_iterations=400, algo="sac", policy_steps=120_000, random_surfaces=20,
+    "quick": PipelinePreset(meshes={"cylinder": "10x16", "bone": "12x2x2"},
+                            dataset_episodes={"cylinder": 40, "bone": 40},
+                            surrogate_iterations={"cylinder": 400, "bone": 400}, algo="sac",
+                            policy_steps={"cylinder": 120_000, "bone": 120_000}, random_surfaces=20,
                             range_surfaces=20, report_surfaces="test", workers=2, wall_estimate="≈ 15 min"),
-    "paper": PipelinePreset(meshes={}, dataset_episodes=300, surrogate_iterations=800, algo="sac",
-                            policy_steps=1_200_000, random_surfaces=400, range_surfaces=800, report_surfaces="test",
-                            workers=2, wall_estimate="≈ 5 h (cylinder)"),
+    "paper": PipelinePreset(meshes={}, dataset_episodes={"cylinder": 300, "bone": 80},
+                            surrogate_iterations={"cylinder": 800, "bone": 3000}, algo="sac",
+                            policy_steps={"cylinder": 1_200_000, "bone": 3_000_000}, random_surfaces=400,
+                            range_surfaces=800, report_surfaces="test", workers=2,
+                            wall_estimate="≈ 5 h (cylinder), ≈ 4 h (bone)"),
 }
 """``quick``: every figure and the report on coarse meshes and short budgets (the CI-sized path); ``paper``: the
-full protocol of SPEC §7 on the default meshes."""
+full protocol of SPEC §7 on the default meshes, with the budgets of the shipped surrogates and agents (a test
+checks that they agree), so that it retrains them."""
 
 
 @dataclass(frozen=True)
@@ -107,12 +112,12 @@ def plan(geometry: str, preset: PipelinePreset, seed: int) -> list[Stage]:
     common = ("--geometry", geometry, "--seed", str(seed))
     workers = ("--workers", str(preset.workers))
     stages = [
-        Stage("dataset", ("generate-dataset", *common, "--episodes", str(preset.dataset_episodes), *mesh, *workers,
-                          "--out", "{out}/dataset"), "dataset"),
+        Stage("dataset", ("generate-dataset", *common, "--episodes", str(preset.dataset_episodes[geometry]), *mesh,
+                          *workers, "--out", "{out}/dataset"), "dataset"),
         Stage("surrogate", ("train-surrogate", "--seed", str(seed), "--data", "{out}/dataset", "--iterations",
-                            str(preset.surrogate_iterations), *SURROGATE_SETTINGS.get(geometry, ()), "--out",
+                            str(preset.surrogate_iterations[geometry]), *SURROGATE_SETTINGS.get(geometry, ()), "--out",
                             "{out}/surrogate"), "surrogate"),
-        Stage("policy", ("train-policy", *common, "--algo", preset.algo, "--steps", str(preset.policy_steps),
+        Stage("policy", ("train-policy", *common, "--algo", preset.algo, "--steps", str(preset.policy_steps[geometry]),
                          *POLICY_SETTINGS.get(geometry, ()), "--surrogate", "{out}/surrogate", "--out",
                          "{out}/policy"), "policy"),
     ]

@@ -74,6 +74,26 @@ def test_the_bone_surrogate_stage_counts_the_force_as_the_shipped_bone_surrogate
     assert build_parser(_commands()).parse_args(argv).force_floor == shipped["force_floor"] < 1.0
 
 
+@pytest.mark.parametrize("geometry", ["cylinder", "bone"])
+def test_the_paper_preset_has_the_budgets_of_the_shipped_surrogate_and_agent(geometry):
+    """``run-all --preset paper`` retrains what is shipped: the dataset's rollouts and mesh, the surrogate's
+    iterations and the agent's transition budget are the ones the shipped files record."""
+    from forgerl.fe.hex_mesh import DEFAULT_BONE_3D_MESH
+    from forgerl.process import geometry_by_name
+    from forgerl.rl.agent_file import load_agent
+    from forgerl.surrogate.artifact import resolve
+
+    argv = {s.name: s.argv for s in plan(geometry, PRESETS["paper"], 0)}
+    meta = resolve("shipped", geometry).meta
+    dataset = meta["dataset"]["config"]
+    assert int(argv["dataset"][argv["dataset"].index("--episodes") + 1]) == dataset["episodes"]
+    assert "--mesh" not in argv["dataset"]  # the default mesh, which the shipped dataset used
+    assert dataset.get("mesh") is None and dataset.get("backend_kwargs", {}).get("mesh") in (None, DEFAULT_BONE_3D_MESH)
+    assert int(argv["surrogate"][argv["surrogate"].index("--iterations") + 1]) == meta["settings"]["iterations"]
+    agent, _ = load_agent(None, geometry_by_name(geometry))
+    assert int(argv["policy"][argv["policy"].index("--steps") + 1]) == agent._total_timesteps
+
+
 def test_rerun_skips_done_stages_and_restarts_the_stopped_one(tmp_path, monkeypatch):
     out = tmp_path / "run"
     stopped = Recorder(fail_on="train-policy")
