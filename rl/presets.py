@@ -53,7 +53,9 @@ What the paper's values leave open, and the choices made here (they decide the w
   bone agent held σ 2–4 MPa under the band, the margin against the −30 above it that a policy this noisy
   needs during training; at −3 (≈ 1 %) it held more of the band on the same surrogate, teacher and seed 3,
   at −5 less than at −3. On seed 4 the order of −1 and −3 is reversed, so this is the shipped agent's
-  setting, not a measured rule (the README's policy section has the figures).
+  setting, not a measured rule (the README's policy section has the figures). The shipped bone agent is
+  the best of a 3 M-transition run of that recipe (the run still improved from 1.5 to 3 M; the ``paper``
+  pipeline preset trains it with that budget).
 - **Reward scale**: the agent learns from 0.01 × the paper's reward (logs and the criterion use the
   paper's): critic targets of order ±10 instead of ±1000 are reached within a few hundred Adam steps from
   the default initialisation; a positive scale leaves the optimal policy unchanged.

@@ -121,11 +121,19 @@ def _parse(data: Any, source: str, geometry: str | None) -> Surrogate:
     )
 
 
+def _model_path(path: str | Path) -> Path:
+    """A model file, or a training run folder's ``model.npz``."""
+    path = Path(path)
+    return path / MODEL_FILE if path.is_dir() else path
+
+
+def _shipped_resource(geometry: str) -> Any:
+    return resources.files("forgerl.surrogate").joinpath("models", SHIPPED.get(geometry, "-"))
+
+
 def load(path: str | Path, geometry: str | None = None) -> Surrogate:
     """A model from a file or a training run folder (its ``model.npz``); ``geometry`` is checked if given."""
-    path = Path(path)
-    if path.is_dir():
-        path = path / MODEL_FILE
+    path = _model_path(path)
     if not path.is_file():
         raise InputError(f"no surrogate at {path} (a model file or a train-surrogate run folder is expected)")
     return _parse(path, str(path), geometry)
@@ -134,20 +142,15 @@ def load(path: str | Path, geometry: str | None = None) -> Surrogate:
 def model_hash(model: str | Path | None, geometry: str) -> str:
     """SHA-256 of the file ``resolve(model, geometry)`` loads (a path, a run folder, or the shipped one);
     "missing" when there is none (whoever loads it then fails with the loader's reason)."""
-    if model is None or str(model) == "shipped":
-        resource = resources.files("forgerl.surrogate").joinpath("models", SHIPPED.get(geometry, "-"))
-        data = resource.read_bytes() if resource.is_file() else None
-    else:
-        path = Path(model) / MODEL_FILE if Path(model).is_dir() else Path(model)
-        data = path.read_bytes() if path.is_file() else None
-    return hashlib.sha256(data).hexdigest() if data is not None else "missing"
+    file = _shipped_resource(geometry) if model is None or str(model) == "shipped" else _model_path(model)
+    return hashlib.sha256(file.read_bytes()).hexdigest() if file.is_file() else "missing"
 
 
 def load_shipped(geometry: str) -> Surrogate:
     """The default surrogate shipped in the package for this geometry."""
     if geometry not in SHIPPED:
         raise InputError(f"no shipped surrogate for geometry {geometry!r}; shipped: {', '.join(SHIPPED)}")
-    resource = resources.files("forgerl.surrogate").joinpath("models", SHIPPED[geometry])
+    resource = _shipped_resource(geometry)
     if not resource.is_file():
         raise InputError(f"the shipped {geometry} surrogate is missing from this installation")
     return _parse(io.BytesIO(resource.read_bytes()), f"shipped surrogate {SHIPPED[geometry]}", geometry)

@@ -90,7 +90,7 @@ def test_the_paper_preset_has_the_budgets_of_the_shipped_surrogate_and_agent(geo
     assert "--mesh" not in argv["dataset"]  # the default mesh, which the shipped dataset used
     assert dataset.get("mesh") is None and dataset.get("backend_kwargs", {}).get("mesh") in (None, DEFAULT_BONE_3D_MESH)
     assert int(argv["surrogate"][argv["surrogate"].index("--iterations") + 1]) == meta["settings"]["iterations"]
-    agent, _ = load_agent(None, geometry_by_name(geometry))
+    agent, _ = load_agent(None, geometry_by_name(geometry))  # SB3 keeps the budget given to learn()
     assert int(argv["policy"][argv["policy"].index("--steps") + 1]) == agent._total_timesteps
 
 
