@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import shutil
 import sys
 import time
@@ -91,6 +92,11 @@ class Stage:
     def resolved(self, out: Path) -> list[str]:
         return [a.replace("{out}", str(out)) for a in self.argv]
 
+    @property
+    def command(self) -> str:
+        """The stage as a shell command (arguments quoted where a shell would split or strip them)."""
+        return shlex.join(["forgerl", *self.argv])
+
 
 POLICY_SETTINGS: dict[str, tuple[str, ...]] = {
     "bone": ("--set", "n_envs=128", "--set", "teacher_transitions=200000", "--set", "pretrain_steps=10000",
@@ -149,7 +155,7 @@ def _check_same_run(record: dict[str, Any], stages: Sequence[Stage], out: Path) 
         done = record["stages"].get(stage.name)
         if done is not None and tuple(done["argv"]) != stage.argv:
             raise InputError(f"--out {out} holds a run whose {stage.name} stage had other settings "
-                             f"({' '.join(done['argv'])}); choose a new --out or the same preset, geometry and seed")
+                             f"({shlex.join(done['argv'])}); choose a new --out or the same preset, geometry and seed")
 
 
 def _write_record(out: Path, record: dict[str, Any]) -> None:
@@ -193,7 +199,7 @@ def run_all(geometry: str, preset_name: str, out: Path, seed: int, quiet: bool) 
     _write_record(out, record)
     start = time.perf_counter()
     summary: dict[str, Any] = {"geometry": geometry, "preset": preset_name, "seed": seed, "out": str(out),
-                               "stages": {}, "commands": [" ".join(["forgerl", *s.argv]) for s in stages]}
+                               "stages": {}, "commands": [s.command for s in stages]}
     for number, stage in enumerate(stages, 1):
         label = f"run-all [{number}/{len(stages)}] {stage.name}"
         done = record["stages"].get(stage.name)
@@ -205,7 +211,7 @@ def run_all(geometry: str, preset_name: str, out: Path, seed: int, quiet: bool) 
         if stage.name in RESTARTED_STAGES and folder.exists():
             print(f"{label}: removing the unfinished {folder} (a stopped run) and starting it again", file=sys.stderr)
             shutil.rmtree(folder)
-        print(f"{label}: forgerl {' '.join(stage.argv)}", file=sys.stderr)
+        print(f"{label}: {stage.command}", file=sys.stderr)
         began = time.perf_counter()
         figures = run_subcommand([*stage.resolved(out), *(["--json"] if quiet else [])])
         wall = time.perf_counter() - began

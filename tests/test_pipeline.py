@@ -5,6 +5,7 @@ recorder so that the logic is checked in milliseconds."""
 from __future__ import annotations
 
 import json
+import shlex
 from pathlib import Path
 
 import pytest
@@ -63,6 +64,16 @@ def test_the_bone_policy_stage_trains_with_the_shipped_agents_settings():
     assert preset.n_envs == 128 and preset.teacher_transitions > 0 and preset.pretrain_steps > 0
     _, record = load_agent(None, BONE)
     assert json.loads(json.dumps(preset.to_json())) == json.loads(json.dumps(record["preset"]))
+
+
+def test_the_summarys_commands_read_back_in_a_shell_as_the_stages_arguments(tmp_path, monkeypatch):
+    """The bone's policy stage passes a JSON dict (``extra={"ent_coef": ...}``): pasted unquoted into a shell,
+    its quotes would be stripped and ``--set`` would fail to read it."""
+    monkeypatch.setattr(cli, "run_subcommand", Recorder())
+    summary = run_all("bone", "quick", tmp_path / "run", 0, quiet=True)
+    stages = plan("bone", PRESETS["quick"], 0)
+    assert [shlex.split(c) for c in summary["commands"]] == [["forgerl", *s.argv] for s in stages]
+    assert any('"target_entropy"' in a for s in stages for a in s.argv)  # the case that needs the quoting
 
 
 def test_the_bone_surrogate_stage_counts_the_force_as_the_shipped_bone_surrogate_does():
