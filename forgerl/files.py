@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import hashlib
 import os
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from forgerl.paths import file_target
 
@@ -28,3 +30,14 @@ def write_atomically(path: Path, write: Callable[[Path], object]) -> None:
         os.replace(tmp, target)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+MISSING_FILE_HASH = "missing"
+"""What ``file_hash`` gives for a file that is not there."""
+
+
+def file_hash(file: Path | Any) -> str:
+    """SHA-256 of a file (a path or a packaged resource), ``MISSING_FILE_HASH`` when there is none: an artifact's
+    identity in a cache stamp, where a missing file must still give a key (whoever loads it then fails with the
+    loader's reason)."""
+    return hashlib.sha256(file.read_bytes()).hexdigest() if file.is_file() else MISSING_FILE_HASH

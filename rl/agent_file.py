@@ -10,7 +10,6 @@ InputError naming both values.
 
 from __future__ import annotations
 
-import hashlib
 import io
 from functools import lru_cache
 from importlib import resources
@@ -20,6 +19,7 @@ from typing import Any
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from forgerl.errors import InputError
+from forgerl.files import MISSING_FILE_HASH, file_hash
 from forgerl.process import Geometry, geometry_by_name
 
 SCALING_FIELDS = ("force_scale_n", "velocity_scale_mm_s", "stroke_mm", "max_velocity_change_mm_s")
@@ -63,12 +63,11 @@ def agent_hash(agent: str | Path | None, geometry_name: str) -> str:
     """SHA-256 of the agent zip an agent argument loads (a zip, a run folder, or None / ``"shipped"``: the shipped
     one); "missing" when there is none (whoever loads it then fails with the loader's reason)."""
     if agent is None or str(agent) == "shipped":
-        resource = _shipped_resource(geometry_name)
-        return hashlib.sha256(resource.read_bytes()).hexdigest() if resource.is_file() else "missing"
+        return file_hash(_shipped_resource(geometry_name))
     try:
-        return hashlib.sha256(agent_path(agent).read_bytes()).hexdigest()
+        return file_hash(agent_path(agent))
     except InputError:
-        return "missing"
+        return MISSING_FILE_HASH
 
 
 def agent_path(agent: str | Path) -> Path:

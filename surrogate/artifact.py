@@ -9,7 +9,6 @@ both, never a silently wrong model.
 
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 from dataclasses import asdict, dataclass, field
@@ -20,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from forgerl.errors import InputError
-from forgerl.files import write_atomically
+from forgerl.files import file_hash, write_atomically
 from forgerl.surrogate.model import Structure, Weights
 
 SCHEMA_VERSION = 1
@@ -142,8 +141,7 @@ def load(path: str | Path, geometry: str | None = None) -> Surrogate:
 def model_hash(model: str | Path | None, geometry: str) -> str:
     """SHA-256 of the file ``resolve(model, geometry)`` loads (a path, a run folder, or the shipped one);
     "missing" when there is none (whoever loads it then fails with the loader's reason)."""
-    file = _shipped_resource(geometry) if model is None or str(model) == "shipped" else _model_path(model)
-    return hashlib.sha256(file.read_bytes()).hexdigest() if file.is_file() else "missing"
+    return file_hash(_shipped_resource(geometry) if model is None or str(model) == "shipped" else _model_path(model))
 
 
 def load_shipped(geometry: str) -> Surrogate:
