@@ -3,9 +3,10 @@
 SB3 saves an algorithm's public attributes into the zip's ``data`` entry and restores them on load, so the
 record travels inside the one file as the attribute ``forgerl``: the geometry, the observation scaling
 (force, velocity and stroke scales), the press limit the action was scaled by, the algorithm, the preset
-and the surrogate's hash. Loading compares the geometry and the scaling with the current code's geometry
-record: an agent trained for other scales would read wrong observations silently, so a mismatch is an
-InputError naming both values.
+and the surrogate it was trained on (its file's SHA-256 and its dataset's hash; agents saved before the file's
+hash was recorded, the shipped ones among them, hold the dataset's hash as ``surrogate_hash``). Loading
+compares the geometry and the scaling with the current code's geometry record: an agent trained for other
+scales would read wrong observations silently, so a mismatch is an InputError naming both values.
 """
 
 from __future__ import annotations
@@ -37,15 +38,25 @@ BEST = "agent_best.zip"
 LAST = "agent_last.zip"
 
 
-def agent_record(geometry: Geometry, algo: str, preset: dict[str, Any], surrogate_hash: str) -> dict[str, Any]:
+def agent_record(geometry: Geometry, algo: str, preset: dict[str, Any], surrogate_sha256: str,
+                 surrogate_dataset_hash: str) -> dict[str, Any]:
     """The record stored with an agent (module docstring)."""
     return {
         "geometry": geometry.name,
         "scaling": {name: getattr(geometry, name) for name in SCALING_FIELDS},
         "algo": algo,
         "preset": preset,
-        "surrogate_hash": surrogate_hash,
+        "surrogate_sha256": surrogate_sha256,
+        "surrogate_dataset_hash": surrogate_dataset_hash,
     }
+
+
+def trained_on(record: dict[str, Any], surrogate_sha256: str, surrogate_dataset_hash: str) -> bool:
+    """Whether the agent of this record was trained on the surrogate with this file hash and dataset hash: by
+    the file where the record names it, else by the dataset (two fits of one dataset pass that weaker test)."""
+    if "surrogate_sha256" in record:
+        return bool(record["surrogate_sha256"] == surrogate_sha256)
+    return bool(record.get("surrogate_hash") == surrogate_dataset_hash)
 
 
 def save_agent(model: BaseAlgorithm, path: Path, record: dict[str, Any]) -> None:

@@ -188,6 +188,19 @@ def _made_by(agent: str | None, geometry: str, surrogate: str, mesh: str | None)
             "mesh": mesh}
 
 
+def _check_training_surrogate(record: dict[str, Any], args: argparse.Namespace, surrogate: str) -> bool:
+    """Whether the surrogate arm runs on the surrogate the agent was trained on; by default it must (a refitted
+    model at the run's recorded path would measure a gap the agent never had), an explicit --surrogate may differ."""
+    from forgerl.rl.agent_file import trained_on
+    from forgerl.surrogate.artifact import model_hash, resolve
+
+    matches = trained_on(record, model_hash(surrogate, args.geometry), resolve(surrogate, args.geometry).dataset_hash)
+    if not matches and args.surrogate is None:
+        raise InputError(f"agent {args.agent} was trained on another surrogate than {surrogate!r} (the default here); "
+                         "pass --surrogate MODEL: the one it was trained on, or another one on purpose")
+    return matches
+
+
 def _run_validate(args: argparse.Namespace) -> dict[str, Any]:
     from forgerl.dataset.engine import check_engine, check_workers
     from forgerl.process import geometry_by_name
@@ -200,7 +213,8 @@ def _run_validate(args: argparse.Namespace) -> dict[str, Any]:
     check_engine(args.engine)
     surfaces = V.protocol_surfaces(args.protocol, args.surfaces, args.seed)
     agent_kwargs, surrogate, out = _validation_inputs(args)
-    load_agent(agent_kwargs.get("agent"), geometry_by_name(args.geometry))  # checks geometry and scaling first
+    _, record = load_agent(agent_kwargs.get("agent"), geometry_by_name(args.geometry))  # checks geometry, scaling
+    on_its_surrogate = _check_training_surrogate(record, args, surrogate)
     fe_kwargs = {"mesh": args.mesh} if args.mesh else {}
     arms = V.protocol_arms(args.protocol, agent_kwargs, fe_kwargs, {"model": surrogate})
     folder = out / f"{args.protocol}_seed{args.seed}"
@@ -209,7 +223,8 @@ def _run_validate(args: argparse.Namespace) -> dict[str, Any]:
                           engine=args.engine, progress=not args.json)
     figures: dict[str, Any] = {"geometry": args.geometry, "protocol": args.protocol, "agent": args.agent,
                                "surrogate": surrogate, "mesh": args.mesh, "seed": args.seed,
-                               "surfaces": len(surfaces), "cache": str(folder)}
+                               "surfaces": len(surfaces), "cache": str(folder),
+                               "surrogate_is_the_agents_training_one": on_its_surrogate}
     if args.protocol == "test":
         figures.update(V.five_surface_figures(runs))
     else:

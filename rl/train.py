@@ -222,7 +222,7 @@ def train_run(
     :param seed: seed of the networks, the noise and the surfaces.
     :param progress: progress bar on stderr.
     """
-    from forgerl.surrogate.artifact import resolve
+    from forgerl.surrogate.artifact import model_hash, resolve
     from forgerl.surrogate.vec_env import SurrogateVecEnv
 
     g = geometry_by_name(geometry)
@@ -234,12 +234,14 @@ def train_run(
     env: VecEnv = SurrogateVecEnv(model_file, preset.n_envs, seed=seed)
     env = TrainingReward(env, preset.reward_scale, preset.smooth_penalty)
     out.mkdir(parents=True, exist_ok=True)
-    record = agent_record(g, preset.algo, preset.to_json(), model_file.dataset_hash)
+    surrogate_sha256 = model_hash(surrogate, g.name)
+    record = agent_record(g, preset.algo, preset.to_json(), surrogate_sha256, model_file.dataset_hash)
     settings = {
         "geometry": g.name,
         "seed": seed,
         "preset": preset.to_json(),
         "surrogate": surrogate or "shipped",
+        "surrogate_sha256": surrogate_sha256,
         "surrogate_dataset_hash": model_file.dataset_hash,
         "episodes": episodes,
         "steps": steps,

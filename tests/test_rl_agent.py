@@ -262,6 +262,29 @@ def test_a_validation_cache_tells_apart_surrogates_trained_on_the_same_dataset(t
         check_made_by(tmp_path / "cache", second)
 
 
+def test_validation_refuses_by_default_a_surrogate_the_agent_was_not_trained_on(tmp_path, short_run, surrogate_file):
+    """The agent's record names its surrogate by file hash (a refit of the same dataset is another surrogate);
+    records without it (the shipped agents) by dataset hash. The default surrogate must be the training one."""
+    from forgerl.rl.agent_file import trained_on
+    from forgerl.surrogate.artifact import load, load_shipped, model_hash
+
+    out, _ = short_run
+    _, record = load_agent(out / LAST, "cylinder")
+    fitted = load(surrogate_file)
+    refit = dataclasses.replace(fitted, meta={**fitted.meta, "note": "refit"})
+    refit.save(tmp_path / "refit.npz")
+    assert trained_on(record, model_hash(str(surrogate_file), "cylinder"), fitted.dataset_hash)
+    assert not trained_on(record, model_hash(str(tmp_path / "refit.npz"), "cylinder"), fitted.dataset_hash)
+    old_style = {"surrogate_hash": fitted.dataset_hash}
+    assert trained_on(old_style, "any", fitted.dataset_hash) and not trained_on(old_style, "any", "f" * 64)
+    _, shipped = load_agent(None, "bone")
+    assert trained_on(shipped, model_hash(None, "bone"), load_shipped("bone").dataset_hash)
+    result = run_cli("validate-policy", str(out / LAST), "--geometry", "cylinder", "--protocol", "random",
+                     "--surfaces", "1", "--out", str(tmp_path / "cache"))
+    assert_usage_error(result, "was trained on another surrogate than 'shipped' (the default here); pass --surrogate")
+    assert not (tmp_path / "cache").exists()  # refused before any episode or stamp
+
+
 def test_train_policy_command_runs_and_records_the_settings(tmp_path, surrogate_file):
     out = tmp_path / "run"
     result = run_cli("train-policy", "--geometry", "cylinder", "--steps", "64", "--surrogate", str(surrogate_file),
@@ -271,7 +294,7 @@ def test_train_policy_command_runs_and_records_the_settings(tmp_path, surrogate_
     assert summary["smooth"] is True and summary["steps"] >= 64
     settings = json.loads((out / "settings.json").read_text())
     assert settings["preset"]["n_envs"] == 2 and settings["preset"]["smooth_penalty"] > 0
-    assert len(settings["surrogate_dataset_hash"]) == 64
+    assert len(settings["surrogate_dataset_hash"]) == 64 and len(settings["surrogate_sha256"]) == 64
     # The recorded command is the one that ran (budget, overrides; the surrogate is named separately).
     assert settings["command"] == ("forgerl train-policy --geometry cylinder --algo ddpg --smooth --steps 64 "
                                    "--set n_envs=2 --set learning_starts=32 --seed 0 --out RUN")
@@ -320,6 +343,7 @@ def test_validation_plots_are_listed_by_the_paths_they_were_written_to(tmp_path,
                      "--mesh", "10x16", "--surrogate", str(surrogate_file), "--out", str(tmp_path / "cache"),
                      "--plot", str(tmp_path / "figs"), "--json")
     assert result.returncode == 0, result.stderr
+    assert json.loads(result.stdout)["surrogate_is_the_agents_training_one"] is True
     plots = json.loads(result.stdout)["plots"]
     assert sorted(Path(p).name for p in plots) == ["fig17_cylinder_training.png",
                                                    "fig21_cylinder_sigma100_histogram_range.png",
