@@ -43,7 +43,7 @@ class PipelinePreset:
         not listed: its default mesh).
     :param dataset_episodes: FE rollouts of the dataset, per geometry.
     :param surrogate_iterations: Adam steps of the grey-box surrogate, per geometry.
-    :param algo: the agent's algorithm (``ddpg``, ``td3``, ``sac``).
+    :param algo: the agent's algorithm (``ddpg``, ``td3``, ``sac``), per geometry.
     :param policy_steps: env transitions of the agent's training on the surrogate, per geometry.
     :param random_surfaces: surfaces of the validation's ``random`` protocol.
     :param range_surfaces: surfaces of the validation's ``range`` protocol.
@@ -55,7 +55,7 @@ class PipelinePreset:
     meshes: dict[str, str]
     dataset_episodes: dict[str, int]
     surrogate_iterations: dict[str, int]
-    algo: str
+    algo: dict[str, str]
     policy_steps: dict[str, int]
     random_surfaces: int
     range_surfaces: int
@@ -64,14 +64,17 @@ class PipelinePreset:
     wall_estimate: str
 
 
+SHIPPED_ALGORITHMS = {"cylinder": "sac", "bone": "ddpg"}
+"""The algorithm of each geometry's shipped agent (``forgerl.rl.presets`` says why)."""
+
 PRESETS: dict[str, PipelinePreset] = {
     "quick": PipelinePreset(meshes={"cylinder": "10x16", "bone": "12x2x2"},
                             dataset_episodes={"cylinder": 40, "bone": 40},
-                            surrogate_iterations={"cylinder": 400, "bone": 400}, algo="sac",
+                            surrogate_iterations={"cylinder": 400, "bone": 400}, algo=SHIPPED_ALGORITHMS,
                             policy_steps={"cylinder": 120_000, "bone": 120_000}, random_surfaces=20,
                             range_surfaces=20, report_surfaces="test", workers=2, wall_estimate="≈ 15 min"),
     "paper": PipelinePreset(meshes={}, dataset_episodes={"cylinder": 300, "bone": 80},
-                            surrogate_iterations={"cylinder": 800, "bone": 3000}, algo="sac",
+                            surrogate_iterations={"cylinder": 800, "bone": 3000}, algo=SHIPPED_ALGORITHMS,
                             policy_steps={"cylinder": 1_200_000, "bone": 3_000_000}, random_surfaces=400,
                             range_surfaces=800, report_surfaces="test", workers=2,
                             wall_estimate="≈ 5 h (cylinder), ≈ 4 h (bone)"),
@@ -99,12 +102,10 @@ class Stage:
 
 
 POLICY_SETTINGS: dict[str, tuple[str, ...]] = {
-    "bone": ("--set", "n_envs=128", "--set", "teacher_transitions=200000", "--set", "pretrain_steps=10000",
-             "--set", 'extra={"ent_coef":"auto","target_entropy":-3}'),
+    "bone": ("--set", "n_envs=128", "--set", "teacher_transitions=200000", "--set", "pretrain_steps=10000"),
 }
 """``train-policy`` settings per geometry beyond the algorithm's preset: the bone's agent learns from 128 envs
-and a privileged-PID teacher's transitions (``forgerl.rl.demonstrations``) with SAC's entropy target at −3
-(``forgerl.rl.presets``), the recipe of the shipped agent."""
+and a privileged-PID teacher's transitions (``forgerl.rl.demonstrations``), the recipe of the shipped agent."""
 
 
 SURROGATE_SETTINGS: dict[str, tuple[str, ...]] = {"bone": ("--force-floor", "0.05")}
@@ -123,9 +124,9 @@ def plan(geometry: str, preset: PipelinePreset, seed: int) -> list[Stage]:
         Stage("surrogate", ("train-surrogate", "--seed", str(seed), "--data", "{out}/dataset", "--iterations",
                             str(preset.surrogate_iterations[geometry]), *SURROGATE_SETTINGS.get(geometry, ()), "--out",
                             "{out}/surrogate"), "surrogate"),
-        Stage("policy", ("train-policy", *common, "--algo", preset.algo, "--steps", str(preset.policy_steps[geometry]),
-                         *POLICY_SETTINGS.get(geometry, ()), "--surrogate", "{out}/surrogate", "--out",
-                         "{out}/policy"), "policy"),
+        Stage("policy", ("train-policy", *common, "--algo", preset.algo[geometry], "--steps",
+                         str(preset.policy_steps[geometry]), *POLICY_SETTINGS.get(geometry, ()), "--surrogate",
+                         "{out}/surrogate", "--out", "{out}/policy"), "policy"),
     ]
     for protocol, surfaces in (("test", None), ("random", preset.random_surfaces), ("range", preset.range_surfaces)):
         count = ("--surfaces", str(surfaces)) if surfaces else ()

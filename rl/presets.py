@@ -37,25 +37,28 @@ What the paper's values leave open, and the choices made here (they decide the w
   kept short (it still shows the critic the −1000 of a reversing die) and the noisy actor explores the
   rest, starting near Δv = 0, i.e. near the constant velocity, whose episodes run through the plastic
   stretch.
-- **Which algorithm ships**: on the same surrogate and budget, the paper's DDPG collapsed to reversing the
-  die (every episode −1000) and TD3's noisy training average never passed the criterion (its deterministic
-  policy held σ 1–4 MPa above the band); SAC (automatic entropy, no OU noise) passed the criterion after
-  ≈ 6 min and kept improving, so the shipped agents are SAC. DDPG stays the default of ``train-policy``
-  because it is the paper's algorithm.
+- **Which algorithm ships**: on the cylinder's surrogate, without a teacher, the paper's DDPG collapsed to
+  reversing the die (every episode −1000) and TD3's noisy training average never passed the criterion (its
+  deterministic policy held σ 1–4 MPa above the band); SAC (automatic entropy, no OU noise) passed the
+  criterion after ≈ 6 min and kept improving, so the cylinder's agent is SAC. On the bone, with the teacher
+  below, all three learn; at 1.5 M transitions SAC held the band best on the FE test surfaces, and DDPG, run
+  on to 3 M, held it better than SAC at 3 M (±2 MPa 0.837 against 0.790, σ never above 66 MPa), at up to 4 %
+  more time, so the bone's agent is DDPG, the paper's algorithm (the README's policy section has the
+  table). DDPG stays the default of ``train-policy`` because it is the paper's algorithm.
 - **A teacher's transitions (``teacher_transitions``, ``pretrain_steps``; 0 by default)**: on the bone the
   agent starts at the initial velocity, below the band, where every interval earns 0, and SAC alone
   climbed out of it slowly (best 50-episode average 538 after 2.35 M transitions, 44 min). Seeding the
   buffer with 200 k transitions of a noisy privileged PID on the surrogate and 10 k gradient steps on them
   before the first interaction (``forgerl.rl.demonstrations``) passed the bone's criterion of 800 within
-  ≈ 10 min. The agent still observes (F, v, d) only; the teacher reads σ during training, as the reward does.
-- **SAC's entropy target on the bone (``extra={"ent_coef": "auto", "target_entropy": -3}``)**: with SB3's
+  ≈ 10 min (SAC and DDPG alike). The agent still observes (F, v, d) only; the teacher reads σ during
+  training, as the reward does. The shipped bone agent is the best of a 3 M-transition DDPG run with it (the
+  ``paper`` pipeline preset trains it with that budget).
+- **SAC's entropy target (``extra={"ent_coef": "auto", "target_entropy": -3}``)**: on the bone, with SB3's
   default target (−1, the action's dimension; a policy spread of ≈ 9 % of the press limit per interval) the
-  bone agent held σ 2–4 MPa under the band, the margin against the −30 above it that a policy this noisy
+  SAC agent held σ 2–4 MPa under the band, the margin against the −30 above it that a policy this noisy
   needs during training; at −3 (≈ 1 %) it held more of the band on the same surrogate, teacher and seed 3,
-  at −5 less than at −3. On seed 4 the order of −1 and −3 is reversed, so this is the shipped agent's
-  setting, not a measured rule (the README's policy section has the figures). The shipped bone agent is
-  the best of a 3 M-transition run of that recipe (the run still improved from 1.5 to 3 M; the ``paper``
-  pipeline preset trains it with that budget).
+  at −5 less than at −3. On seed 4 the order of −1 and −3 is reversed, so it is a setting to try, not a
+  measured rule.
 - **Reward scale**: the agent learns from 0.01 × the paper's reward (logs and the criterion use the
   paper's): critic targets of order ±10 instead of ±1000 are reached within a few hundred Adam steps from
   the default initialisation; a positive scale leaves the optimal policy unchanged.

@@ -12,7 +12,7 @@ import pytest
 
 from forgerl import cli
 from forgerl.errors import InputError
-from forgerl.pipeline import PRESETS, RECORD, plan, run_all
+from forgerl.pipeline import PRESETS, RECORD, Stage, plan, run_all
 from tests.cli import assert_usage_error, run_cli
 
 
@@ -67,13 +67,14 @@ def test_the_bone_policy_stage_trains_with_the_shipped_agents_settings():
 
 
 def test_the_summarys_commands_read_back_in_a_shell_as_the_stages_arguments(tmp_path, monkeypatch):
-    """The bone's policy stage passes a JSON dict (``extra={"ent_coef": ...}``): pasted unquoted into a shell,
-    its quotes would be stripped and ``--set`` would fail to read it."""
+    """A stage may pass a JSON dict (``--set 'extra={"ent_coef": ...}'``): pasted unquoted into a shell, its
+    quotes would be stripped and ``--set`` would fail to read it."""
     monkeypatch.setattr(cli, "run_subcommand", Recorder())
     summary = run_all("bone", "quick", tmp_path / "run", 0, quiet=True)
     stages = plan("bone", PRESETS["quick"], 0)
     assert [shlex.split(c) for c in summary["commands"]] == [["forgerl", *s.argv] for s in stages]
-    assert any('"target_entropy"' in a for s in stages for a in s.argv)  # the case that needs the quoting
+    quoted = Stage("policy", ("train-policy", "--set", 'extra={"ent_coef":"auto","target_entropy":-3}'), "policy")
+    assert shlex.split(quoted.command) == ["forgerl", *quoted.argv]  # the case that needs the quoting
 
 
 def test_the_bone_surrogate_stage_counts_the_force_as_the_shipped_bone_surrogate_does():
@@ -88,7 +89,7 @@ def test_the_bone_surrogate_stage_counts_the_force_as_the_shipped_bone_surrogate
 @pytest.mark.parametrize("geometry", ["cylinder", "bone"])
 def test_the_paper_preset_has_the_budgets_of_the_shipped_surrogate_and_agent(geometry):
     """``run-all --preset paper`` retrains what is shipped: the dataset's rollouts and mesh, the surrogate's
-    iterations and the agent's transition budget are the ones the shipped files record."""
+    iterations and the agent's algorithm and transition budget are the ones the shipped files record."""
     from forgerl.fe.hex_mesh import DEFAULT_BONE_3D_MESH
     from forgerl.process import geometry_by_name
     from forgerl.rl.agent_file import load_agent
@@ -101,8 +102,9 @@ def test_the_paper_preset_has_the_budgets_of_the_shipped_surrogate_and_agent(geo
     assert "--mesh" not in argv["dataset"]  # the default mesh, which the shipped dataset used
     assert dataset.get("mesh") is None and dataset.get("backend_kwargs", {}).get("mesh") in (None, DEFAULT_BONE_3D_MESH)
     assert int(argv["surrogate"][argv["surrogate"].index("--iterations") + 1]) == meta["settings"]["iterations"]
-    agent, _ = load_agent(None, geometry_by_name(geometry))  # SB3 keeps the budget given to learn()
+    agent, record = load_agent(None, geometry_by_name(geometry))  # SB3 keeps the budget given to learn()
     assert int(argv["policy"][argv["policy"].index("--steps") + 1]) == agent._total_timesteps
+    assert argv["policy"][argv["policy"].index("--algo") + 1] == record["algo"]
 
 
 def test_rerun_skips_done_stages_and_restarts_the_stopped_one(tmp_path, monkeypatch):
