@@ -41,10 +41,11 @@ What the paper's values leave open, and the choices made here (they decide the w
   reversing the die (every episode −1000) and TD3's noisy training average never passed the criterion (its
   deterministic policy held σ 1–4 MPa above the band); SAC (automatic entropy, no OU noise) passed the
   criterion after ≈ 6 min and kept improving, so the cylinder's agent is SAC. On the bone, with the teacher
-  below, all three learn; at 1.5 M transitions SAC held the band best on the FE test surfaces, and DDPG, run
-  on to 3 M, held it better than SAC at 3 M (±2 MPa 0.837 against 0.790, σ never above 66 MPa), at up to 4 %
-  more time, so the bone's agent is DDPG, the paper's algorithm (the README's policy section has the
-  table). DDPG stays the default of ``train-policy`` because it is the paper's algorithm.
+  below, SAC and DDPG pass the criterion (TD3 does not within 1.5 M transitions); at 1.5 M SAC held the
+  band best on the FE test surfaces, and DDPG, run on to 3 M, held it better than SAC at 3 M (±2 MPa 0.837
+  against 0.790, σ never above 66 MPa), at up to 4 % more time, so the bone's agent is DDPG, the paper's
+  algorithm (the README's policy section has the table). DDPG stays the default of ``train-policy``
+  because it is the paper's algorithm.
 - **A teacher's transitions (``teacher_transitions``, ``pretrain_steps``; 0 by default)**: on the bone the
   agent starts at the initial velocity, below the band, where every interval earns 0, and SAC alone
   climbed out of it slowly (best 50-episode average 538 after 2.35 M transitions, 44 min). Seeding the
