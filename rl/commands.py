@@ -188,13 +188,15 @@ def _made_by(agent: str | None, geometry: str, surrogate: str, mesh: str | None)
             "mesh": mesh}
 
 
-def _check_training_surrogate(record: dict[str, Any], args: argparse.Namespace, surrogate: str) -> bool:
-    """Whether the surrogate arm runs on the surrogate the agent was trained on; by default it must (a refitted
-    model at the run's recorded path would measure a gap the agent never had), an explicit --surrogate may differ."""
+def _check_training_surrogate(record: dict[str, Any], args: argparse.Namespace, surrogate: str,
+                              surrogate_sha256: str) -> bool:
+    """Whether the surrogate arm runs on the surrogate the agent was trained on (``surrogate``, whose file hash is
+    ``surrogate_sha256``); by default it must (a refitted model at the run's recorded path would measure a gap the
+    agent never had), an explicit --surrogate may differ."""
     from forgerl.rl.agent_file import trained_on
-    from forgerl.surrogate.artifact import model_hash, resolve
+    from forgerl.surrogate.artifact import resolve
 
-    matches = trained_on(record, model_hash(surrogate, args.geometry), resolve(surrogate, args.geometry).dataset_hash)
+    matches = trained_on(record, surrogate_sha256, resolve(surrogate, args.geometry).dataset_hash)
     if not matches and args.surrogate is None:
         raise InputError(f"agent {args.agent} was trained on another surrogate than {surrogate!r} (the default here); "
                          "pass --surrogate MODEL: the one it was trained on, or another one on purpose")
@@ -214,11 +216,12 @@ def _run_validate(args: argparse.Namespace) -> dict[str, Any]:
     surfaces = V.protocol_surfaces(args.protocol, args.surfaces, args.seed)
     agent_kwargs, surrogate, out = _validation_inputs(args)
     _, record = load_agent(agent_kwargs.get("agent"), geometry_by_name(args.geometry))  # checks geometry, scaling
-    on_its_surrogate = _check_training_surrogate(record, args, surrogate)
+    made_by = _made_by(agent_kwargs.get("agent"), args.geometry, surrogate, args.mesh)
+    on_its_surrogate = _check_training_surrogate(record, args, surrogate, made_by["surrogate_sha256"])
     fe_kwargs = {"mesh": args.mesh} if args.mesh else {}
     arms = V.protocol_arms(args.protocol, agent_kwargs, fe_kwargs, {"model": surrogate})
     folder = out / f"{args.protocol}_seed{args.seed}"
-    V.check_made_by(folder, _made_by(agent_kwargs.get("agent"), args.geometry, surrogate, args.mesh))
+    V.check_made_by(folder, made_by)
     runs = V.run_protocol(args.geometry, args.protocol, arms, surfaces, folder, workers=args.workers,
                           engine=args.engine, progress=not args.json)
     figures: dict[str, Any] = {"geometry": args.geometry, "protocol": args.protocol, "agent": args.agent,
