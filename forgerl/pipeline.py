@@ -102,10 +102,13 @@ class Stage:
 
 
 POLICY_SETTINGS: dict[str, tuple[str, ...]] = {
-    "bone": ("--set", "n_envs=128", "--set", "teacher_transitions=200000", "--set", "pretrain_steps=10000"),
+    "bone": ("--set", "n_envs=128", "--set", "teacher_transitions=200000", "--set", "pretrain_steps=10000",
+             "--set", "selection_every=50000"),
 }
 """``train-policy`` settings per geometry beyond the algorithm's preset: the bone's agent learns from 128 envs
-and a privileged-PID teacher's transitions (``forgerl.rl.demonstrations``), the recipe of the shipped agent."""
+and a privileged-PID teacher's transitions (``forgerl.rl.demonstrations``) and is chosen by held-out surrogate
+surfaces (``forgerl.rl.selection``), the recipe of the shipped agent's first member (the shipped agent averages
+three such runs, ``forgerl.rl.ensemble``; the pipeline trains one)."""
 
 
 SURROGATE_SETTINGS: dict[str, tuple[str, ...]] = {"bone": ("--force-floor", "0.05")}

@@ -37,6 +37,10 @@ BEST = "agent_best.zip"
 
 LAST = "agent_last.zip"
 
+SELECTED = "agent_selected.zip"
+"""The agent with the best deterministic score on held-out surrogate surfaces (``forgerl.rl.selection``), when
+the run scored them."""
+
 
 def agent_record(geometry: Geometry, algo: str, preset: dict[str, Any], surrogate_sha256: str,
                  surrogate_dataset_hash: str) -> dict[str, Any]:
@@ -85,11 +89,12 @@ def agent_path(agent: str | Path) -> Path:
     """The zip of an agent argument: a zip file, or a train-policy run folder (its chosen agent)."""
     path = Path(agent)
     if path.is_dir():
-        # The agent a run folder stands for: the best above the criterion, else the first, else the last.
-        for name in (BEST, CHOSEN, LAST):
+        # The agent a run folder stands for: the held-out choice, else the best above the criterion, else the
+        # first above it, else the last.
+        for name in (SELECTED, BEST, CHOSEN, LAST):
             if (path / name).is_file():
                 return path / name
-        raise InputError(f"run folder {path} holds no agent ({BEST}, {CHOSEN} or {LAST})")
+        raise InputError(f"run folder {path} holds no agent ({SELECTED}, {BEST}, {CHOSEN} or {LAST})")
     if not path.is_file():
         raise InputError(f"no agent at {path} (an SB3 zip or a train-policy run folder is expected)")
     return path

@@ -1,4 +1,4 @@
-"""Subcommands of the RL stage: ``evaluate``, ``train-policy``, ``validate-policy``."""
+"""Subcommands of the RL stage: ``evaluate``, ``train-policy``, ``validate-policy``, ``ensemble-agents``."""
 
 from __future__ import annotations
 
@@ -287,6 +287,53 @@ def _summary_validate(figures: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _configure_ensemble(p: argparse.ArgumentParser) -> None:
+    p.add_argument("agents", nargs="+", metavar="RUN_OR_MODEL",
+                   help="the members: agent zips or train-policy run folders (at least two)")
+    p.add_argument("--geometry", required=True, help=f"one of: {', '.join(GEOMETRIES)}")
+    p.add_argument("--surrogate", help="surrogate the held-out scores run on (default: the shipped one; it must be "
+                                       "the one the members were trained on)")
+    p.add_argument("--surfaces", type=positive_int, default=128,
+                   help="held-out surrogate surfaces (those of --seed) the members and the ensemble are scored on "
+                        "(default 128)")
+    p.add_argument("--out", type=path_option, required=True, help="the ensemble's agent zip (a new file, *.zip)")
+
+
+def _run_ensemble(args: argparse.Namespace) -> dict[str, Any]:
+    from forgerl.files import file_hash
+    from forgerl.process import geometry_by_name
+    from forgerl.rl.agent_file import load_agent, save_agent, trained_on
+    from forgerl.rl.ensemble import ensemble_agent, score_agents
+    from forgerl.surrogate.artifact import model_hash, resolve
+
+    if args.geometry not in GEOMETRIES:
+        raise InputError(f"--geometry {args.geometry!r} is not allowed; allowed: {', '.join(GEOMETRIES)}")
+    if args.out.suffix != ".zip" or args.out.exists():
+        raise InputError(f"--out {args.out} must be a new file ending in .zip (an ensemble is never overwritten)")
+    g = geometry_by_name(args.geometry)
+    model, record = ensemble_agent(args.agents, g)
+    surrogate = resolve(args.surrogate, g.name)
+    if not trained_on(record, model_hash(args.surrogate, g.name), surrogate.dataset_hash):
+        raise InputError(f"the members were trained on another surrogate than {args.surrogate or 'the shipped one'}; "
+                         "pass --surrogate MODEL, the one they were trained on")
+    members = {a: load_agent(a, g)[0] for a in args.agents}
+    scores = score_agents({**members, "ensemble": model}, surrogate, args.seed, args.surfaces)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    save_agent(model, args.out, record)
+    return {"geometry": g.name, "out": str(args.out), "agent_sha256": file_hash(args.out), "members": args.agents,
+            "held_out": {"seed": args.seed, "surfaces": args.surfaces, "scores": scores}}
+
+
+def _summary_ensemble(figures: dict[str, Any]) -> str:
+    held = figures["held_out"]
+    lines = [f"{figures['geometry']} ensemble of {len(figures['members'])} agents -> {figures['out']}",
+             f"  held-out surrogate surfaces (seed {held['seed']}, {held['surfaces']}): mean reward, ±2 MPa, time"]
+    for name, score in held["scores"].items():
+        lines.append(f"  {score['mean_reward']:8.1f}  {score['share_within_2_mpa']:.3f}  {score['mean_time_s']:6.1f} s"
+                     f"  {name}")
+    return "\n".join(lines)
+
+
 COMMANDS = [
     Command(
         "evaluate",
@@ -307,5 +354,12 @@ COMMANDS = [
         _configure_validate,
         _run_validate,
         _summary_validate,
+    ),
+    Command(
+        "ensemble-agents",
+        "average several trained agents' actions into one agent zip; score them and it on held-out surrogate surfaces",
+        _configure_ensemble,
+        _run_ensemble,
+        _summary_ensemble,
     ),
 ]

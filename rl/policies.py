@@ -138,3 +138,46 @@ class AddJoinTD3Policy(_AddJoinCriticMixin, TD3Policy):
 
 class AddJoinSACPolicy(_AddJoinCriticMixin, SACPolicy):
     """SAC policy with the add-join critic (``_AddJoinCriticMixin``'s parameters, then ``SACPolicy``'s)."""
+
+
+class EnsembleActor(nn.Module):
+    """Actors of one architecture whose actions are averaged: an ensemble of trained agents as one actor, for
+    acting only (``forgerl.rl.ensemble``; training it is not defined).
+
+    :param members: the actors (SB3 ``Actor`` modules of the same class and sizes).
+    """
+
+    def __init__(self, members: list[nn.Module]) -> None:
+        super().__init__()
+        self.members = nn.ModuleList(members)
+
+    def forward(self, *args: Any, **kwargs: Any) -> th.Tensor:
+        return th.stack([member(*args, **kwargs) for member in self.members]).mean(dim=0)
+
+    def set_training_mode(self, mode: bool) -> None:
+        self.train(mode)
+
+
+class _EnsembleActorMixin:
+    """Builds the policy's actor (and TD3's target actor) as an ``EnsembleActor`` of ``ensemble_size`` copies of
+    the parent's actor; the critic is the parent's (one member's, kept so that the zip loads as the algorithm).
+
+    :param ensemble_size: number of member actors.
+    """
+
+    def __init__(self, *args: Any, ensemble_size: int = 2, **kwargs: Any) -> None:
+        self.ensemble_size = int(ensemble_size)
+        super().__init__(*args, **kwargs)
+
+    def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> EnsembleActor:
+        make = super().make_actor  # type: ignore[misc]
+        return EnsembleActor([make(features_extractor) for _ in range(self.ensemble_size)])
+
+
+class EnsembleTD3Policy(_EnsembleActorMixin, AddJoinTD3Policy):
+    """``AddJoinTD3Policy`` whose actor averages DDPG/TD3 members (``_EnsembleActorMixin``)."""
+
+
+class EnsembleSACPolicy(_EnsembleActorMixin, AddJoinSACPolicy):
+    """``AddJoinSACPolicy`` whose actor averages SAC members' actions (deterministic: each member's squashed
+    mean; ``_EnsembleActorMixin``)."""

@@ -45,15 +45,27 @@ What the paper's values leave open, and the choices made here (they decide the w
   band best on the FE test surfaces, and DDPG, run on to 3 M, held it better than SAC at 3 M (±2 MPa 0.837
   against 0.790, σ never above 66 MPa), at up to 4 % more time, so the bone's agent is DDPG, the paper's
   algorithm (the README's policy section has the table). DDPG stays the default of ``train-policy``
-  because it is the paper's algorithm.
+  because it is the paper's algorithm. The shipped bone agent averages the actions of three such DDPG runs
+  (``forgerl.rl.ensemble``; ±2 MPa 0.894 on the FE test surfaces against the best single run's 0.837).
 - **A teacher's transitions (``teacher_transitions``, ``pretrain_steps``; 0 by default)**: on the bone the
   agent starts at the initial velocity, below the band, where every interval earns 0, and SAC alone
   climbed out of it slowly (best 50-episode average 538 after 2.35 M transitions, 44 min). Seeding the
   buffer with 200 k transitions of a noisy privileged PID on the surrogate and 10 k gradient steps on them
   before the first interaction (``forgerl.rl.demonstrations``) passed the bone's criterion of 800 within
   ≈ 10 min (SAC and DDPG alike). The agent still observes (F, v, d) only; the teacher reads σ during
-  training, as the reward does. The shipped bone agent is the best of a 3 M-transition DDPG run with it (the
-  ``paper`` pipeline preset trains it with that budget).
+  training, as the reward does. The shipped bone agent's members are 3 M-transition DDPG runs with it (the
+  ``paper`` pipeline preset trains one with that budget).
+- **Choosing the agent (``selection_every``, ``selection_surfaces``; off by default)**: the training
+  average judges the noisy policy on its own surfaces, and a DDPG run's deterministic policy swings from
+  one evaluation to the next (on the bone, held-out mean reward 1252 → 1027 → 413 within 250 k
+  transitions); on seed 4 the best-average agent ran σ over the band on every surface (FE ±2 MPa 0.392)
+  while the same run's best held-out checkpoint held 0.846. So the bone's runs score the deterministic
+  policy every 50 k transitions on 128 held-out surrogate surfaces and keep the best
+  (``forgerl.rl.selection``).
+- **Learning-rate decay (``learning_rate_final``; None by default, Table 3's constant rate)**: a linear decay
+  to 1e-4 over 3 M transitions was tried on the bone against those swings: seed 3 ended about where the
+  constant rate did (best held-out score 1305 against 1315), seed 4 collapsed to a slow policy (1103
+  against 1310); it is not used.
 - **SAC's entropy target (``extra={"ent_coef": "auto", "target_entropy": -3}``)**: on the bone, with SB3's
   default target (−1, the action's dimension; a policy spread of ≈ 9 % of the press limit per interval) the
   SAC agent held σ 2–4 MPa under the band, the margin against the −30 above it that a policy this noisy
@@ -102,6 +114,9 @@ class AgentPreset:
     """Hidden widths of the critic's path after the join, then the linear Q unit."""
     learning_rate: float = 1e-3
     """Adam step size of actor and critic (Table 3)."""
+    learning_rate_final: float | None = None
+    """Adam step size at the end of the ``--steps`` budget, reached linearly from ``learning_rate`` (None:
+    constant, Table 3's)."""
     buffer_size: int = 1_000_000
     """Replay buffer capacity in transitions (Table 3)."""
     batch_size: int = 256
@@ -134,6 +149,11 @@ class AgentPreset:
     """Standard deviation of the noise on the teacher's action, as a fraction of the press limit."""
     pretrain_steps: int = 0
     """Gradient steps on the teacher's transitions before the first interaction."""
+    selection_every: int = 0
+    """Transitions between two scores of the deterministic policy on held-out surrogate surfaces, the best kept
+    as ``agent_selected.zip`` (``forgerl.rl.selection``; 0: none, the paper's choice by the training average)."""
+    selection_surfaces: int = 128
+    """Held-out surfaces of that score (one batched env each)."""
     extra: dict[str, Any] = field(default_factory=dict)
     """Algorithm-specific SB3 arguments (TD3's target noise, SAC's entropy coefficient)."""
 
@@ -143,6 +163,9 @@ class AgentPreset:
         for name in ("n_envs", "buffer_size", "batch_size", "train_freq", "gradient_steps"):
             if getattr(self, name) < 1:
                 raise InputError(f"{name}={getattr(self, name)} is not allowed; it must be ≥ 1")
+        if self.selection_every < 0 or self.selection_surfaces < 1:
+            raise InputError(f"selection_every={self.selection_every} must be ≥ 0 and "
+                             f"selection_surfaces={self.selection_surfaces} ≥ 1")
         if min(self.teacher_transitions, self.pretrain_steps) < 0 or self.teacher_noise < 0:
             raise InputError("teacher_transitions, teacher_noise and pretrain_steps must be ≥ 0")
         if self.pretrain_steps and not self.teacher_transitions:
@@ -150,6 +173,8 @@ class AgentPreset:
                              "(--set teacher_transitions=N)")
         if self.learning_starts < 0 or self.noise_sigma < 0 or self.smooth_penalty < 0 or self.reward_scale <= 0:
             raise InputError("learning_starts, noise_sigma and smooth_penalty must be ≥ 0, reward_scale > 0")
+        if self.learning_rate_final is not None and self.learning_rate_final <= 0.0:
+            raise InputError(f"learning_rate_final={self.learning_rate_final} must be > 0 (or None: constant)")
         if not 0.0 < self.tau <= 1.0 or not 0.0 < self.gamma < 1.0 or self.learning_rate <= 0.0:
             raise InputError(f"tau {self.tau} must be in (0, 1], gamma {self.gamma} in (0, 1), learning_rate > 0")
 
@@ -214,6 +239,7 @@ class DecayingOUNoise(OrnsteinUhlenbeckActionNoise):
 def build_agent(preset: AgentPreset, env: VecEnv, seed: int, tensorboard_log: str | None = None) -> OffPolicyAlgorithm:
     """The SB3 algorithm of the preset on this vectorised env (CPU; torch threads are the caller's)."""
     from stable_baselines3 import DDPG, SAC, TD3
+    from stable_baselines3.common.utils import LinearSchedule
 
     from forgerl.rl.policies import AddJoinSACPolicy, AddJoinTD3Policy
 
@@ -228,7 +254,8 @@ def build_agent(preset: AgentPreset, env: VecEnv, seed: int, tensorboard_log: st
         single = DecayingOUNoise(np.zeros(1), sigma, preset.noise_theta, 1.0, preset.noise_decay)
         noise = VectorizedActionNoise(single, env.num_envs)
     common: dict[str, Any] = {
-        "learning_rate": preset.learning_rate,
+        "learning_rate": preset.learning_rate if preset.learning_rate_final is None
+        else LinearSchedule(preset.learning_rate, preset.learning_rate_final, 1.0),
         "buffer_size": preset.buffer_size,
         "learning_starts": preset.learning_starts,
         "batch_size": preset.batch_size,

@@ -5,9 +5,11 @@ that retrains it), ``training.csv`` (one row per episode: reward, length, 50-epi
 critic's value of the first observation and the actor's action, taken when the episode starts, as
 MATLAB's "Episode Q0"), TensorBoard events under ``tb/`` when TensorBoard is installed, the agents
 ``agent_criterion.zip`` (saved when the 50-episode average first exceeds the paper's criterion, SPEC §6),
-``agent_best.zip`` (the highest 50-episode average above the criterion so far) and ``agent_last.zip``, and
-``summary.json`` (episodes, steps, wall times, steps/s). Ctrl-C (or SIGTERM) stops the run after the current
-step and still writes the last agent, the logs and the summary.
+``agent_best.zip`` (the highest 50-episode average above the criterion so far) and ``agent_last.zip``, with
+``selection_every`` > 0 also ``agent_selected.zip`` and ``selection.csv`` (the agent chosen by held-out
+surrogate surfaces, ``forgerl.rl.selection``), and ``summary.json`` (episodes, steps, wall times, steps/s).
+Ctrl-C (or SIGTERM) stops the run after the current step and still writes the last agent, the logs and the
+summary.
 """
 
 from __future__ import annotations
@@ -113,6 +115,11 @@ class TrainingLog(BaseCallback):
         self._returns: np.ndarray | None = None
         self._lengths: np.ndarray | None = None
         self._q0: np.ndarray | None = None
+        self._saved: dict[str, tuple[str, int, int]] = {}
+
+    def saved(self) -> list[tuple[str, Path, int, int]]:
+        """The agents saved by the paper's rule: (``criterion`` or ``best``, file, transitions, episode)."""
+        return [(agent, self.out / name, step, episode) for name, (agent, step, episode) in self._saved.items()]
 
     def _on_training_start(self) -> None:
         n = self.training_env.num_envs
@@ -149,10 +156,12 @@ class TrainingLog(BaseCallback):
         full = len(self.window) == AVERAGE_WINDOW
         if full and average > self.criterion and self.criterion_episode is None:
             self.criterion_episode, self.criterion_wall_s = self.episode, wall
+            self._saved[CHOSEN] = ("criterion", int(self.num_timesteps), self.episode)
             save_agent(self.model, self.out / CHOSEN, self.record)
         if full and average > self.best_average:
             self.best_average = average
             if average > self.criterion:  # the best agent above the criterion, the paper's choice among them
+                self._saved[BEST] = ("best", int(self.num_timesteps), self.episode)
                 save_agent(self.model, self.out / BEST, self.record)
         if self.episodes is not None:
             self._bar.update()
@@ -223,7 +232,7 @@ def train_run(
     :param progress: progress bar on stderr.
     """
     from forgerl.surrogate.artifact import model_hash, resolve
-    from forgerl.surrogate.vec_env import SurrogateVecEnv
+    from forgerl.surrogate.vec_env import TRAINING_SCALES, SurrogateVecEnv
 
     g = geometry_by_name(geometry)
     if episodes is None and steps is None:
@@ -265,6 +274,15 @@ def train_run(
                                      preset.reward_scale, preset.smooth_penalty)
         callbacks.insert(0, TeacherSeed(teacher_env, preset.teacher_transitions, preset.teacher_noise,
                                         preset.pretrain_steps, seed))
+    selection = None
+    if preset.selection_every:
+        from forgerl.rl.selection import HeldOutSelection, held_out_surfaces
+
+        seeds, scales = held_out_surfaces(seed, preset.selection_surfaces, TRAINING_SCALES)
+        held_out = SurrogateVecEnv(model_file, preset.selection_surfaces, seed=seed, pool_size=1)
+        selection = HeldOutSelection(held_out, seeds, scales, preset.selection_every, out, record,
+                                     lambda: log.episode)
+        callbacks.append(selection)
     start = time.perf_counter()
     interrupted = False
     previous = signal.signal(signal.SIGTERM, _interrupt)
@@ -275,6 +293,11 @@ def train_run(
     finally:
         signal.signal(signal.SIGTERM, previous)
         log.close()
+    if selection is not None:  # the last agent and the paper rule's two are candidates too
+        selection.evaluate("last")
+        for agent, path, step, episode in log.saved():
+            selection.evaluate_saved(path, agent, step, episode)
+        selection.close()
     wall = time.perf_counter() - start
     save_agent(model, out / LAST, record)
     summary = {
@@ -290,6 +313,8 @@ def train_run(
         "criterion_wall_s": log.criterion_wall_s,
         "best_average_50": None if not np.isfinite(log.best_average) else float(log.best_average),
         "final_average_50": float(np.mean(log.window)) if log.window else None,
+        "selected_step": None if selection is None else selection.best_step,
+        "selected_mean_reward": None if selection is None else float(selection.best),
         "interrupted": interrupted,
         "out": str(out),
     }

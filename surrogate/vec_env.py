@@ -101,12 +101,16 @@ class SurrogateVecEnv(VecEnv):
         self._actions = np.zeros(n_envs)
 
     def _start(self, index: np.ndarray) -> None:
-        tables = []
-        for i in index:
-            seed = int(self._rng.choice(self.pool.seeds)) if self.pool.seeds else int(self._rng.integers(2**31 - 1))
-            scale = float(self._rng.uniform(*self.scale_range))
-            self.surface_seed[i], self.global_scale[i] = seed, scale
-            tables.append(scale * self.pool.table(seed))
+        seeds, scales = [], []
+        for _ in index:  # seed, then λ, env by env: the order of draws of a seeded run
+            pooled = self.pool.seeds
+            seeds.append(int(self._rng.choice(pooled)) if pooled else int(self._rng.integers(2**31 - 1)))
+            scales.append(float(self._rng.uniform(*self.scale_range)))
+        self._start_on(index, seeds, scales)
+
+    def _start_on(self, index: np.ndarray, seeds: Sequence[int], scales: Sequence[float]) -> None:
+        self.surface_seed[index], self.global_scale[index] = seeds, scales
+        tables = [scale * self.pool.table(seed) for seed, scale in zip(seeds, scales, strict=True)]
         self.batch.reset(index, np.stack(tables))
         self.force_n[index] = 0.0
         self.velocity_mm_s[index] = self.geometry.initial_velocity_mm_s
@@ -125,6 +129,17 @@ class SurrogateVecEnv(VecEnv):
 
     def reset(self) -> VecEnvObs:
         self._start(np.arange(self.num_envs))
+        return self._observations()
+
+    def reset_on(self, seeds: Sequence[int], scales: Sequence[float]) -> VecEnvObs:
+        """Start every env on a given surface (roughness seed and λ_global, one per env), e.g. a fixed held-out
+        set; episodes after these draw their surfaces as usual."""
+        if len(seeds) != self.num_envs or len(scales) != self.num_envs:
+            raise InputError(f"{len(seeds)} seeds and {len(scales)} scales for {self.num_envs} envs; give one each")
+        lo, hi = self.scale_range
+        if not all(lo <= x <= hi for x in scales):
+            raise InputError(f"scales {min(scales)} … {max(scales)} leave this env's range {lo} … {hi}")
+        self._start_on(np.arange(self.num_envs), [int(x) for x in seeds], [float(x) for x in scales])
         return self._observations()
 
     def step_async(self, actions: np.ndarray) -> None:

@@ -56,14 +56,16 @@ def test_plan_chains_every_stage_on_the_previous_ones_output():
 def test_the_bone_policy_stage_trains_with_the_shipped_agents_settings():
     from forgerl.process import BONE
     from forgerl.rl.agent_file import load_agent
-    from forgerl.rl.presets import preset_from_flags
+    from forgerl.rl.presets import AgentPreset, preset_from_flags
 
     policy = next(s for s in plan("bone", PRESETS["quick"], 7) if s.name == "policy").argv
     sets = [policy[i + 1] for i, a in enumerate(policy) if a == "--set"]
     preset = preset_from_flags(policy[policy.index("--algo") + 1], "--smooth" in policy, sets)
     assert preset.n_envs == 128 and preset.teacher_transitions > 0 and preset.pretrain_steps > 0
     _, record = load_agent(None, BONE)
-    assert json.loads(json.dumps(preset.to_json())) == json.loads(json.dumps(record["preset"]))
+    # A field added after the agent was saved held its default then.
+    recorded = {**AgentPreset().to_json(), **record["preset"]}
+    assert json.loads(json.dumps(preset.to_json())) == json.loads(json.dumps(recorded))
 
 
 def test_the_summarys_commands_read_back_in_a_shell_as_the_stages_arguments(tmp_path, monkeypatch):

@@ -350,3 +350,14 @@ def test_validation_plots_are_listed_by_the_paths_they_were_written_to(tmp_path,
                                                    "fig22_cylinder_sigma100_vs_scale.png"]
     for path in plots:
         assert Path(path).parent == tmp_path / "figs" and Path(path).stat().st_size > 10_000
+
+
+def test_a_final_learning_rate_decays_the_step_size_linearly_over_the_budget(surrogate_file):
+    from forgerl.surrogate.artifact import load
+
+    env = SurrogateVecEnv(load(surrogate_file), 2, pool_size=1)
+    model = build_agent(preset_for("ddpg", learning_rate_final=1e-4), env, seed=0)
+    assert [model.lr_schedule(p) for p in (1.0, 0.5, 0.0)] == pytest.approx([1e-3, 5.5e-4, 1e-4])
+    assert build_agent(preset_for("ddpg"), env, seed=0).lr_schedule(0.0) == pytest.approx(1e-3)  # Table 3
+    with pytest.raises(InputError, match="learning_rate_final=0.0 must be > 0"):
+        preset_for("sac", learning_rate_final=0.0)
