@@ -82,3 +82,13 @@ def test_bad_ensemble_input_is_one_line_and_exit_2(members, tmp_path):
     assert existing.read_text() == "keep"
     assert_usage_error(run_cli(*args, "--out", str(tmp_path / "f.zip")), "trained on another surrogate")
     assert not (tmp_path / "f.zip").exists()
+
+
+def test_a_sac_ensemble_averages_its_members_deterministic_actions(members, tmp_path):
+    root, surrogate_file, _ = members
+    runs = [_tiny_run(tmp_path / f"sac{s}", surrogate_file, algo="sac", seed=s) for s in (1, 2)]
+    model, record = ensemble_agent(runs, CYLINDER)
+    obs = np.random.default_rng(1).uniform(0.0, 1.5, (32, 3)).astype(np.float32)
+    each = [load_agent(run, "cylinder")[0].predict(obs, deterministic=True)[0] for run in runs]
+    np.testing.assert_allclose(model.predict(obs, deterministic=True)[0], np.mean(each, axis=0), atol=1e-6)
+    assert record["algo"] == "sac" and len(record["members"]) == 2
