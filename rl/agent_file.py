@@ -100,7 +100,8 @@ def agent_path(agent: str | Path) -> Path:
     return path
 
 
-def _algorithm_class(algo: str) -> type[BaseAlgorithm]:
+def algorithm_class(algo: str) -> type[BaseAlgorithm]:
+    """The SB3 class of an algorithm name of a record."""
     from stable_baselines3 import DDPG, SAC, TD3
 
     classes: dict[str, type[BaseAlgorithm]] = {"ddpg": DDPG, "td3": TD3, "sac": SAC}
@@ -141,7 +142,7 @@ def _load_bytes(data: bytes, source: str) -> BaseAlgorithm:
     # The custom policies are imported so that the classes named in the zip resolve.
     import forgerl.rl.policies  # noqa: F401
 
-    return _algorithm_class(algo).load(io.BytesIO(data), device="cpu")
+    return algorithm_class(algo).load(io.BytesIO(data), device="cpu")
 
 
 def load_agent(agent: str | Path | None, geometry: Geometry | str) -> tuple[BaseAlgorithm, dict[str, Any]]:

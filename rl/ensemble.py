@@ -22,13 +22,13 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 
 from forgerl.errors import InputError
 from forgerl.process import Geometry
-from forgerl.rl.agent_file import agent_hash, agent_path, load_agent
+from forgerl.rl.agent_file import agent_hash, agent_path, algorithm_class, load_agent
 
 NETWORK_FIELDS = ("actor_layers", "critic_observation_path", "critic_common_path")
 """Preset fields the members must agree on (the actors are averaged layer for layer)."""
 
 
-def _check_members(geometry: Geometry, records: Sequence[dict[str, Any]], agents: Sequence[str | Path]) -> None:
+def _check_members(records: Sequence[dict[str, Any]], agents: Sequence[str | Path]) -> None:
     first = records[0]
     for agent, record in zip(agents[1:], records[1:], strict=True):
         if record["algo"] != first["algo"]:
@@ -49,16 +49,17 @@ def _check_members(geometry: Geometry, records: Sequence[dict[str, Any]], agents
 
 def ensemble_agent(agents: Sequence[str | Path], geometry: Geometry) -> tuple[BaseAlgorithm, dict[str, Any]]:
     """The ensemble of ``agents`` (zips or run folders, at least two) and its record (module docstring)."""
-    from forgerl.rl.agent_file import _algorithm_class
     from forgerl.rl.policies import EnsembleSACPolicy, EnsembleTD3Policy
 
     if len(agents) < 2:
         raise InputError(f"an ensemble needs at least two agents, got {len(agents)}")
+    if "shipped" in map(str, agents):
+        raise InputError("'shipped' cannot be a member: list the members' zips or train-policy run folders")
     loaded = [load_agent(agent, geometry) for agent in agents]
     records = [record for _, record in loaded]
-    _check_members(geometry, records, agents)
+    _check_members(records, agents)
     # A fresh copy of the first member carries the algorithm's settings; only its policy is replaced.
-    model = _algorithm_class(records[0]["algo"]).load(agent_path(agents[0]), device="cpu")
+    model = algorithm_class(records[0]["algo"]).load(agent_path(agents[0]), device="cpu")
     policy_class = EnsembleSACPolicy if records[0]["algo"] == "sac" else EnsembleTD3Policy
     kwargs = {**model.policy_kwargs, "ensemble_size": len(agents)}
     policy = policy_class(model.observation_space, model.action_space, model.lr_schedule, **kwargs)

@@ -56,6 +56,8 @@ def test_members_that_cannot_be_averaged_are_refused_by_name(members, tmp_path):
     root, surrogate_file, runs = members
     with pytest.raises(InputError, match="at least two agents, got 1"):
         ensemble_agent([runs[0]], CYLINDER)
+    with pytest.raises(InputError, match="'shipped' cannot be a member"):
+        ensemble_agent([runs[0], "shipped"], CYLINDER)
     sac = _tiny_run(tmp_path / "sac", surrogate_file, algo="sac")
     with pytest.raises(InputError, match="is a sac agent"):
         ensemble_agent([runs[0], sac], CYLINDER)
