@@ -4,6 +4,7 @@ members, and refuses members that cannot be averaged."""
 import numpy as np
 import pytest
 
+from forgerl import cli
 from forgerl.errors import InputError
 from forgerl.process import BONE, CYLINDER
 from forgerl.rl.agent_file import LAST, load_agent
@@ -28,11 +29,12 @@ def members(tmp_path_factory):
     surrogate_file = root / "model.npz"
     random_surrogate(CYLINDER, "grey", seed=4).save(surrogate_file)
     runs = [_tiny_run(root / f"seed{s}", surrogate_file, seed=s) for s in (1, 2, 3)]
-    return root, surrogate_file, runs
+    sac = [_tiny_run(root / f"sac{s}", surrogate_file, algo="sac", seed=s) for s in (1, 2)]
+    return root, surrogate_file, runs, sac
 
 
 def test_the_ensemble_acts_as_the_mean_of_its_members_and_survives_its_zip(members, tmp_path):
-    root, surrogate_file, runs = members
+    root, surrogate_file, runs, _ = members
     out = tmp_path / "ensemble.zip"
     figures = run_json("ensemble-agents", *map(str, runs), "--geometry", "cylinder", "--surrogate", str(surrogate_file),
                        "--surfaces", "3", "--seed", "5", "--out", str(out))
@@ -53,12 +55,11 @@ def test_the_ensemble_acts_as_the_mean_of_its_members_and_survives_its_zip(membe
 
 
 def test_members_that_cannot_be_averaged_are_refused_by_name(members, tmp_path):
-    root, surrogate_file, runs = members
+    root, surrogate_file, runs, (sac, _) = members
     with pytest.raises(InputError, match="at least two agents, got 1"):
         ensemble_agent([runs[0]], CYLINDER)
     with pytest.raises(InputError, match="'shipped' cannot be a member"):
         ensemble_agent([runs[0], "shipped"], CYLINDER)
-    sac = _tiny_run(tmp_path / "sac", surrogate_file, algo="sac")
     with pytest.raises(InputError, match="is a sac agent"):
         ensemble_agent([runs[0], sac], CYLINDER)
     wide = _tiny_run(tmp_path / "wide", surrogate_file, actor_layers=(16, 16))
@@ -73,22 +74,22 @@ def test_members_that_cannot_be_averaged_are_refused_by_name(members, tmp_path):
         ensemble_agent(runs[:2], BONE)
 
 
-def test_bad_ensemble_input_is_one_line_and_exit_2(members, tmp_path):
-    root, surrogate_file, runs = members
+def test_bad_ensemble_input_is_one_line_and_exit_2(members, tmp_path, capsys):
+    root, surrogate_file, runs, _ = members
     args = ("ensemble-agents", str(runs[0] / LAST), str(runs[1]), "--geometry", "cylinder", "--surfaces", "2")
-    assert_usage_error(run_cli(*args, "--surrogate", str(surrogate_file), "--out", str(tmp_path / "e.txt")),
-                       "must be a new file ending in .zip")
     existing = tmp_path / "e.zip"
     existing.write_text("keep")
-    assert_usage_error(run_cli(*args, "--surrogate", str(surrogate_file), "--out", str(existing)), "never overwritten")
+    for out, fragment in ((tmp_path / "e.txt", "must be a new file ending in .zip"), (existing, "never overwritten")):
+        assert cli.main([*args, "--surrogate", str(surrogate_file), "--out", str(out)]) == 2  # in-process: fast
+        (line,) = capsys.readouterr().err.strip().splitlines()
+        assert fragment in line
     assert existing.read_text() == "keep"
     assert_usage_error(run_cli(*args, "--out", str(tmp_path / "f.zip")), "trained on another surrogate")
     assert not (tmp_path / "f.zip").exists()
 
 
 def test_a_sac_ensemble_averages_its_members_deterministic_actions(members, tmp_path):
-    root, surrogate_file, _ = members
-    runs = [_tiny_run(tmp_path / f"sac{s}", surrogate_file, algo="sac", seed=s) for s in (1, 2)]
+    *_, runs = members
     model, record = ensemble_agent(runs, CYLINDER)
     obs = np.random.default_rng(1).uniform(0.0, 1.5, (32, 3)).astype(np.float32)
     each = [load_agent(run, "cylinder")[0].predict(obs, deterministic=True)[0] for run in runs]
