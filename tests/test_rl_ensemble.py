@@ -1,6 +1,8 @@
 """Several agents as one: the ensemble acts as the mean of its members, loads like any agent, records its
 members, and refuses members that cannot be averaged."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -13,13 +15,12 @@ from forgerl.rl.presets import preset_for
 from forgerl.rl.selection import held_out_score, held_out_surfaces
 from forgerl.rl.train import train_run
 from forgerl.surrogate.vec_env import TRAINING_SCALES, SurrogateVecEnv
-from tests.cli import assert_usage_error, run_cli, run_json
 from tests.test_surrogate import random_surrogate
 
 
 def _tiny_run(out, surrogate_file, algo="ddpg", seed=0, **overrides):
     preset = preset_for(algo, n_envs=4, learning_starts=32, batch_size=32, gradient_steps=1, **overrides)
-    train_run("cylinder", preset, out, surrogate=str(surrogate_file), steps=128, seed=seed, progress=False)
+    train_run("cylinder", preset, out, surrogate=str(surrogate_file), steps=64, seed=seed, progress=False)
     return out
 
 
@@ -33,11 +34,12 @@ def members(tmp_path_factory):
     return root, surrogate_file, runs, sac
 
 
-def test_the_ensemble_acts_as_the_mean_of_its_members_and_survives_its_zip(members, tmp_path):
+def test_the_ensemble_acts_as_the_mean_of_its_members_and_survives_its_zip(members, tmp_path, capsys):
     root, surrogate_file, runs, _ = members
     out = tmp_path / "ensemble.zip"
-    figures = run_json("ensemble-agents", *map(str, runs), "--geometry", "cylinder", "--surrogate", str(surrogate_file),
-                       "--surfaces", "3", "--seed", "5", "--out", str(out))
+    assert cli.main(["ensemble-agents", *map(str, runs), "--geometry", "cylinder", "--surrogate", str(surrogate_file),
+                     "--surfaces", "3", "--seed", "5", "--out", str(out), "--json"]) == 0  # in-process: fast
+    figures = json.loads(capsys.readouterr().out)
     model, record = load_agent(out, "cylinder")  # an ordinary agent zip of the members' algorithm
     obs = np.random.default_rng(0).uniform(0.0, 1.5, (64, 3)).astype(np.float32)
     each = [load_agent(run, "cylinder")[0].predict(obs, deterministic=True)[0] for run in runs]
@@ -79,13 +81,13 @@ def test_bad_ensemble_input_is_one_line_and_exit_2(members, tmp_path, capsys):
     args = ("ensemble-agents", str(runs[0] / LAST), str(runs[1]), "--geometry", "cylinder", "--surfaces", "2")
     existing = tmp_path / "e.zip"
     existing.write_text("keep")
-    for out, fragment in ((tmp_path / "e.txt", "must be a new file ending in .zip"), (existing, "never overwritten")):
-        assert cli.main([*args, "--surrogate", str(surrogate_file), "--out", str(out)]) == 2  # in-process: fast
+    for extra, fragment in (((str(surrogate_file), str(tmp_path / "e.txt")), "must be a new file ending in .zip"),
+                            ((str(surrogate_file), str(existing)), "never overwritten"),
+                            (("shipped", str(tmp_path / "f.zip")), "trained on another surrogate")):
+        assert cli.main([*args, "--surrogate", extra[0], "--out", extra[1]]) == 2  # in-process: fast
         (line,) = capsys.readouterr().err.strip().splitlines()
-        assert fragment in line
-    assert existing.read_text() == "keep"
-    assert_usage_error(run_cli(*args, "--out", str(tmp_path / "f.zip")), "trained on another surrogate")
-    assert not (tmp_path / "f.zip").exists()
+        assert fragment in line and "Traceback" not in line
+    assert existing.read_text() == "keep" and not (tmp_path / "f.zip").exists()
 
 
 def test_a_sac_ensemble_averages_its_members_deterministic_actions(members, tmp_path):
