@@ -97,10 +97,8 @@ def score_agents(models: dict[str, Any], surrogate: Any, seed: int, surfaces: in
 
     import torch
 
-    from forgerl.rl.selection import held_out_score, held_out_surfaces
-    from forgerl.surrogate.vec_env import TRAINING_SCALES, SurrogateVecEnv
+    from forgerl.rl.selection import held_out_score, held_out_set
 
     torch.set_num_threads(1)
-    seeds, scales = held_out_surfaces(seed, surfaces, TRAINING_SCALES)
-    env = SurrogateVecEnv(surrogate, surfaces, seed=seed, pool_size=1)
+    env, seeds, scales = held_out_set(surrogate, seed, surfaces)
     return {name: asdict(held_out_score(model, env, seeds, scales)) for name, model in models.items()}

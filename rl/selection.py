@@ -48,6 +48,15 @@ def held_out_surfaces(seed: int, count: int, scale_range: tuple[float, float]) -
     return [int(s) for s in seeds], [float(x) for x in scales]
 
 
+def held_out_set(surrogate: Any, seed: int, count: int) -> tuple[Any, list[int], list[float]]:
+    """The held-out set of ``seed`` over the training range, with a ``SurrogateVecEnv`` of one env per surface:
+    (env, roughness seeds, λ_global)."""
+    from forgerl.surrogate.vec_env import TRAINING_SCALES, SurrogateVecEnv
+
+    seeds, scales = held_out_surfaces(seed, count, TRAINING_SCALES)
+    return SurrogateVecEnv(surrogate, count, seed=seed, pool_size=1), seeds, scales
+
+
 @dataclass(frozen=True)
 class HeldOutScore:
     """The deterministic policy on the held-out set.

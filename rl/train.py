@@ -232,7 +232,7 @@ def train_run(
     :param progress: progress bar on stderr.
     """
     from forgerl.surrogate.artifact import model_hash, resolve
-    from forgerl.surrogate.vec_env import TRAINING_SCALES, SurrogateVecEnv
+    from forgerl.surrogate.vec_env import SurrogateVecEnv
 
     g = geometry_by_name(geometry)
     if episodes is None and steps is None:
@@ -276,10 +276,9 @@ def train_run(
                                         preset.pretrain_steps, seed))
     selection = None
     if preset.selection_every:
-        from forgerl.rl.selection import HeldOutSelection, held_out_surfaces
+        from forgerl.rl.selection import HeldOutSelection, held_out_set
 
-        seeds, scales = held_out_surfaces(seed, preset.selection_surfaces, TRAINING_SCALES)
-        held_out = SurrogateVecEnv(model_file, preset.selection_surfaces, seed=seed, pool_size=1)
+        held_out, seeds, scales = held_out_set(model_file, seed, preset.selection_surfaces)
         selection = HeldOutSelection(held_out, seeds, scales, preset.selection_every, out, record,
                                      lambda: log.episode)
         callbacks.append(selection)
