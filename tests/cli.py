@@ -1,7 +1,10 @@
-"""Run the ``forgerl`` command in a subprocess, as a user would."""
+"""Run the ``forgerl`` command in a subprocess, as a user would, or in this process where only its exit code and
+output matter (a refusal: the subprocess's start-up, ≈ 3 s of imports, is most of such a test's time)."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import subprocess
 import sys
@@ -12,6 +15,19 @@ def run_cli(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess[s
     return subprocess.run(
         [sys.executable, "-m", "forgerl.cli", *args], capture_output=True, text=True, timeout=timeout
     )
+
+
+def run_in_process(*args: str) -> subprocess.CompletedProcess[str]:
+    """``forgerl.cli.main`` on these arguments, its output captured; an exception it lets out fails the test."""
+    from forgerl.cli import main
+
+    stdout, stderr = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+        try:
+            code = main(list(args))
+        except SystemExit as exit_:  # argparse's refusals
+            code = exit_.code if isinstance(exit_.code, int) else 1
+    return subprocess.CompletedProcess(list(args), code, stdout.getvalue(), stderr.getvalue())
 
 
 def run_json(*args: str, timeout: float = 300.0) -> dict[str, Any]:

@@ -2,7 +2,7 @@
 
 import os
 
-from tests.cli import assert_usage_error, run_cli, run_json
+from tests.cli import assert_usage_error, run_in_process, run_json
 
 
 def test_dataset_bench_compares_one_and_two_workers_on_the_same_rollouts():
@@ -16,6 +16,6 @@ def test_dataset_bench_compares_one_and_two_workers_on_the_same_rollouts():
 
 
 def test_dataset_bench_refuses_worker_counts_it_cannot_compare():
-    assert_usage_error(run_cli("bench", "dataset", "--workers", "1"), "--workers 1", "≥ 2")
+    assert_usage_error(run_in_process("bench", "dataset", "--workers", "1"), "--workers 1", "≥ 2")
     too_many = str((os.cpu_count() or 1) + 1)
-    assert_usage_error(run_cli("bench", "dataset", "--workers", too_many), too_many)
+    assert_usage_error(run_in_process("bench", "dataset", "--workers", too_many), too_many)

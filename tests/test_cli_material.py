@@ -5,7 +5,7 @@ import pytest
 
 from forgerl.material.surface import surface_seeds, synthetic_surface
 from forgerl.material.surface_stats import test_rate_curves as rate_curves  # not a test
-from tests.cli import assert_usage_error, run_cli, run_json
+from tests.cli import assert_usage_error, run_in_process, run_json
 
 
 def test_profile_cylinder_figures():
@@ -54,10 +54,10 @@ def test_surface_stats_small_run(tmp_path):
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(args, fragments):
-    assert_usage_error(run_cli(*args), *fragments)
+    assert_usage_error(run_in_process(*args), *fragments)
 
 
 def test_malformed_parameter_file_is_one_line_and_exit_2(tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text("[1, 2")
-    assert_usage_error(run_cli("surface", "--material", str(bad)), "malformed parameter file")
+    assert_usage_error(run_in_process("surface", "--material", str(bad)), "malformed parameter file")

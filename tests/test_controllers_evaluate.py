@@ -8,7 +8,7 @@ import pytest
 from forgerl.episode import Trajectory
 from forgerl.process import CYLINDER, Measurement
 from forgerl.rl.metrics import PLASTIC_STRAIN, episode_metrics, stress_spread_mpa, summarise
-from tests.cli import assert_usage_error, run_cli, run_json
+from tests.cli import assert_usage_error, run_cli, run_in_process, run_json
 
 
 def _trajectory(stresses, displacements, status="done", dvs=None):
@@ -149,11 +149,11 @@ def test_evaluate_command_marks_privileged_on_the_bone(tmp_path):
 )
 def test_evaluate_bad_input(args, fragment):
     backend = [] if "--backend" in args else ["--backend", "homogeneous"]
-    assert_usage_error(run_cli("evaluate", *args, *backend, "--json"), fragment)
+    assert_usage_error(run_in_process("evaluate", *args, *backend, "--json"), fragment)
 
 
 def test_evaluate_fe_bad_mesh():
-    result = run_cli("evaluate", "--geometry", "cylinder", "--controller", "fixed", "--mesh", "6by10", "--json")
+    result = run_in_process("evaluate", "--geometry", "cylinder", "--controller", "fixed", "--mesh", "6by10", "--json")
     assert_usage_error(result, "mesh '6by10' does not parse")
 
 

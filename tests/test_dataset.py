@@ -18,7 +18,7 @@ from forgerl.fe.solver import FESolverError
 from forgerl.material.homogeneous import HomogeneousProcess
 from forgerl.process import CYLINDER, GOAL_STRESS_MPA
 from forgerl.registry import make_process
-from tests.cli import assert_usage_error, run_cli, run_json
+from tests.cli import assert_usage_error, run_in_process, run_json
 
 
 def _config(episodes=4, **kw):
@@ -136,7 +136,7 @@ def test_damaged_shard_is_named_on_load(reference, tmp_path):
     shard.write_bytes(bytes(data))
     with pytest.raises(storage.DamagedDatasetError, match="shard-00001.intervals.parquet fails its sha256"):
         load_dataset(tmp_path)
-    assert_usage_error(run_cli("dataset-info", str(tmp_path), "--json"), "shard-00001.intervals.parquet")
+    assert_usage_error(run_in_process("dataset-info", str(tmp_path), "--json"), "shard-00001.intervals.parquet")
 
 
 class _DivergingProcess(HomogeneousProcess):
@@ -198,8 +198,8 @@ def test_config_mismatch_is_refused_unless_forced(tmp_path):
     args = ("generate-dataset", "--geometry", "cylinder", "--backend", "homogeneous", "--out", str(tmp_path))
     run_json(*args, "--episodes", "2")
     before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
-    assert_usage_error(run_cli(*args, "--episodes", "1", "--json"), "another config (differs in: episodes)")
-    assert_usage_error(run_cli(*args, "--episodes", "2", "--seed", "1"), "another config (differs in: seed)")
+    assert_usage_error(run_in_process(*args, "--episodes", "1", "--json"), "another config (differs in: episodes)")
+    assert_usage_error(run_in_process(*args, "--episodes", "2", "--seed", "1"), "another config (differs in: seed)")
     assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before  # nothing lost
     again = run_json(*args, "--episodes", "2")  # the same command resumes: nothing left to run
     assert again["rollouts_run"] == 0 and again["shards_resumed"] == 2  # two rollouts: shards of one
@@ -248,13 +248,13 @@ def test_generate_bad_input_touches_nothing(tmp_path, extra, fragment):
     (tmp_path / "notes.txt").write_text("mine")
     backend = [] if "--backend" in extra else ["--backend", "homogeneous"]
     geometry = [] if "--geometry" in extra else ["--geometry", "cylinder"]
-    result = run_cli("generate-dataset", *geometry, *backend, *extra, "--out", str(tmp_path), "--json")
+    result = run_in_process("generate-dataset", *geometry, *backend, *extra, "--out", str(tmp_path), "--json")
     assert_usage_error(result, fragment)
     assert [p.name for p in tmp_path.iterdir()] == ["notes.txt"]
 
 
 def test_dataset_info_of_a_folder_without_dataset(tmp_path):
-    assert_usage_error(run_cli("dataset-info", str(tmp_path), "--json"), "holds no dataset")
+    assert_usage_error(run_in_process("dataset-info", str(tmp_path), "--json"), "holds no dataset")
 
 
 def test_every_family_runs_inside_the_band_and_the_mix_matches_its_weights():

@@ -23,7 +23,7 @@ from forgerl.fe.solver import FESolverError, SolverSettings
 from forgerl.material.profiles import fixed_profile
 from forgerl.material.yield_table import load_flow_curve_csv, rate_independent_table
 from forgerl.process import CYLINDER, INITIAL_STRAIN_RATE, Measurement
-from tests.cli import assert_usage_error, run_cli, run_json
+from tests.cli import assert_usage_error, run_cli, run_in_process, run_json
 
 FLOW_STRESS_MPA = 60.0
 E_MPA = 134000.0
@@ -196,7 +196,7 @@ def test_a_failed_solve_reports_status_failed_and_keeps_the_intervals_done(
 )
 def test_simulate_rejects_bad_input(extra: list[str], fragments: list[str]) -> None:
     geometry = [] if "--geometry" in extra else ["--geometry", "cylinder"]
-    assert_usage_error(run_cli("simulate", *geometry, *extra), *fragments)
+    assert_usage_error(run_in_process("simulate", *geometry, *extra), *fragments)
 
 
 @pytest.mark.parametrize(
@@ -215,7 +215,7 @@ def test_flow_curves_that_are_not_monotone_or_positive_are_rejected(tmp_path: Pa
         load_flow_curve_csv(path)
     for fragment in fragments:
         assert fragment in str(error.value)
-    result = run_cli("simulate", "--geometry", "cylinder", "--controller", "fixed", "--flow-curve", str(path))
+    result = run_in_process("simulate", "--geometry", "cylinder", "--controller", "fixed", "--flow-curve", str(path))
     assert_usage_error(result, *fragments)
 
 

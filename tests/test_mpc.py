@@ -17,7 +17,7 @@ from forgerl.rl.metrics import episode_metrics
 from forgerl.surrogate import model as M
 from forgerl.surrogate.artifact import Surrogate
 from forgerl.surrogate.train import TrainSettings, structure_for
-from tests.cli import assert_usage_error, run_cli
+from tests.cli import assert_usage_error, run_cli, run_in_process
 
 
 def homogeneous_grey_box(geometry):
@@ -159,19 +159,21 @@ def test_only_privileged_controllers_see_the_surface():
      ("scale_window=0", "scale_window"), ("scale_window=2", "integer ≥ 3")],
 )
 def test_bad_mpc_settings_are_one_line_and_exit_2(argument, fragment):
-    result = run_cli("evaluate", "--geometry", "cylinder", "--controller", "mpc", "--backend", "homogeneous",
+    result = run_in_process("evaluate", "--geometry", "cylinder", "--controller", "mpc", "--backend", "homogeneous",
                      "--controller-arg", argument, "--json")
     assert_usage_error(result, fragment)
 
 
 def test_a_missing_model_or_one_of_the_other_geometry_is_one_line(tmp_path):
-    assert_usage_error(run_cli("evaluate", "--geometry", "cylinder", "--controller", "mpc", "--backend", "homogeneous",
-                               "--controller-arg", f"model={tmp_path / 'none.npz'}", "--json"), "no surrogate at")
+    assert_usage_error(run_in_process("evaluate", "--geometry", "cylinder", "--controller", "mpc", "--backend",
+                                      "homogeneous", "--controller-arg", f"model={tmp_path / 'none.npz'}", "--json"),
+                       "no surrogate at")
     from forgerl.process import BONE
 
     homogeneous_grey_box(BONE).save(tmp_path / "bone.npz")
-    assert_usage_error(run_cli("evaluate", "--geometry", "cylinder", "--controller", "mpc", "--backend", "homogeneous",
-                               "--controller-arg", f"model={tmp_path / 'bone.npz'}", "--json"), "not of the cylinder")
+    assert_usage_error(run_in_process("evaluate", "--geometry", "cylinder", "--controller", "mpc", "--backend",
+                                      "homogeneous", "--controller-arg", f"model={tmp_path / 'bone.npz'}", "--json"),
+                       "not of the cylinder")
 
 
 def test_a_limit_above_the_press_limit_is_refused(model_path):
@@ -224,15 +226,15 @@ def test_report_completes_when_a_controller_fails(tmp_path):
 
 
 def test_report_unknown_controller_is_one_line_before_any_run(tmp_path):
-    result = run_cli("report", "--geometry", "cylinder", "--backend", "homogeneous", "--controllers", "pid,mcp",
+    result = run_in_process("report", "--geometry", "cylinder", "--backend", "homogeneous", "--controllers", "pid,mcp",
                      "--out", str(tmp_path / "r"), "--json")
     assert_usage_error(result, "'mcp'", "allowed:")
     assert not (tmp_path / "r").exists()
 
 
 def test_report_bad_surfaces_is_one_line():
-    assert_usage_error(run_cli("report", "--geometry", "cylinder", "--surfaces", "-3", "--out", "unused", "--json"),
-                       "--surfaces")
+    assert_usage_error(run_in_process("report", "--geometry", "cylinder", "--surfaces", "-3", "--out", "unused",
+                                      "--json"), "--surfaces")
 
 
 def test_report_ddpg_key_follows_the_agent_file_not_its_path(tmp_path):
@@ -272,4 +274,4 @@ def test_observability_on_the_homogeneous_cylinder_tracks_the_roughness_with_a_s
 
 @pytest.mark.parametrize("windows", ["2", "10,x", ","])
 def test_bad_observability_windows_are_one_line(tmp_path, windows):
-    assert_usage_error(run_cli("mpc-observability", "--data", str(tmp_path), "--windows", windows), "--windows")
+    assert_usage_error(run_in_process("mpc-observability", "--data", str(tmp_path), "--windows", windows), "--windows")

@@ -13,7 +13,7 @@ import pytest
 from forgerl import cli
 from forgerl.errors import InputError
 from forgerl.pipeline import PRESETS, RECORD, Stage, plan, run_all
-from tests.cli import assert_usage_error, run_cli
+from tests.cli import assert_usage_error, run_in_process
 
 
 class Recorder:
@@ -165,5 +165,5 @@ def test_a_failed_stage_stops_the_run_with_its_reason(tmp_path, monkeypatch):
     (("--preset", "quick", "--geometry", "cube"), "--geometry 'cube' is not allowed"),
 ])
 def test_bad_run_all_input_is_one_line(tmp_path, arguments, fragment):
-    assert_usage_error(run_cli("run-all", *arguments, "--out", str(tmp_path / "run"), "--json"), fragment)
+    assert_usage_error(run_in_process("run-all", *arguments, "--out", str(tmp_path / "run"), "--json"), fragment)
     assert not (tmp_path / "run").exists()

@@ -19,7 +19,7 @@ from forgerl.rl.train import TrainingReward, train_run
 from forgerl.rl.validate import band_counts, held_range, protocol_surfaces
 from forgerl.surrogate.process import SurrogateProcess
 from forgerl.surrogate.vec_env import SurrogateVecEnv
-from tests.cli import assert_usage_error, run_cli
+from tests.cli import assert_usage_error, run_cli, run_in_process
 from tests.test_surrogate import random_surrogate
 
 
@@ -205,21 +205,21 @@ def test_protocol_surfaces_are_prefix_stable_and_in_range():
 
 def test_bad_input_is_one_line_and_exit_2(tmp_path, surrogate_file):
     out = str(tmp_path / "run")
-    assert_usage_error(run_cli("train-policy", "--geometry", "cylinder", "--algo", "ppo", "--steps", "5",
+    assert_usage_error(run_in_process("train-policy", "--geometry", "cylinder", "--algo", "ppo", "--steps", "5",
                                "--out", out), "unknown algorithm 'ppo'; allowed: ddpg, td3, sac")
-    assert_usage_error(run_cli("train-policy", "--geometry", "disc", "--steps", "5", "--out", out),
+    assert_usage_error(run_in_process("train-policy", "--geometry", "disc", "--steps", "5", "--out", out),
                        "--geometry 'disc' is not allowed")
-    assert_usage_error(run_cli("train-policy", "--geometry", "cylinder", "--out", out,
+    assert_usage_error(run_in_process("train-policy", "--geometry", "cylinder", "--out", out,
                                "--surrogate", str(surrogate_file)), "give a budget")
-    assert_usage_error(run_cli("train-policy", "--geometry", "cylinder", "--steps", "5", "--out", out,
+    assert_usage_error(run_in_process("train-policy", "--geometry", "cylinder", "--steps", "5", "--out", out,
                                "--set", "n_envs=0", "--surrogate", str(surrogate_file)), "n_envs=0 is not allowed")
-    assert_usage_error(run_cli("train-policy", "--geometry", "cylinder", "--steps", "5", "--out", out,
+    assert_usage_error(run_in_process("train-policy", "--geometry", "cylinder", "--steps", "5", "--out", out,
                                "--set", "gama=0.9"), "unknown preset field(s) gama")
-    assert_usage_error(run_cli("validate-policy", str(tmp_path / "none.zip"), "--geometry", "cylinder",
+    assert_usage_error(run_in_process("validate-policy", str(tmp_path / "none.zip"), "--geometry", "cylinder",
                                "--protocol", "test", "--out", out), "no agent at")
-    assert_usage_error(run_cli("validate-policy", "shipped", "--geometry", "cylinder", "--protocol", "all",
+    assert_usage_error(run_in_process("validate-policy", "shipped", "--geometry", "cylinder", "--protocol", "all",
                                "--out", out), "unknown protocol 'all'")
-    assert_usage_error(run_cli("validate-policy", "shipped", "--geometry", "cylinder", "--protocol", "test",
+    assert_usage_error(run_in_process("validate-policy", "shipped", "--geometry", "cylinder", "--protocol", "test",
                                "--out", out, "--workers", "99"), "--workers must be between 1 and")
 
 
@@ -234,7 +234,7 @@ def test_a_validation_cache_made_by_another_agent_is_refused(tmp_path, short_run
         check_made_by(folder, {**made_by, "mesh": "10x16"})
     # The CLI stamps the folder with the agent file's hash before any episode runs.
     out, _ = short_run
-    result = run_cli("validate-policy", str(out / LAST), "--geometry", "cylinder", "--protocol", "random",
+    result = run_in_process("validate-policy", str(out / LAST), "--geometry", "cylinder", "--protocol", "random",
                      "--surfaces", "1", "--surrogate", str(surrogate_file), "--out", str(tmp_path / "cache"))
     assert_usage_error(result, "holds episodes made with another agent_sha256, surrogate_sha256")
     assert json.loads((folder / "made_by.json").read_text()) == made_by  # the old record is kept
@@ -279,7 +279,7 @@ def test_validation_refuses_by_default_a_surrogate_the_agent_was_not_trained_on(
     assert trained_on(old_style, "any", fitted.dataset_hash) and not trained_on(old_style, "any", "f" * 64)
     _, shipped = load_agent(None, "bone")
     assert trained_on(shipped, model_hash(None, "bone"), load_shipped("bone").dataset_hash)
-    result = run_cli("validate-policy", str(out / LAST), "--geometry", "cylinder", "--protocol", "random",
+    result = run_in_process("validate-policy", str(out / LAST), "--geometry", "cylinder", "--protocol", "random",
                      "--surfaces", "1", "--out", str(tmp_path / "cache"))
     assert_usage_error(result, "was trained on another surrogate than 'shipped' (the default here); pass --surrogate")
     assert not (tmp_path / "cache").exists()  # refused before any episode or stamp
@@ -298,7 +298,7 @@ def test_train_policy_command_runs_and_records_the_settings(tmp_path, surrogate_
     # The recorded command is the one that ran (budget, overrides; the surrogate is named separately).
     assert settings["command"] == ("forgerl train-policy --geometry cylinder --algo ddpg --smooth --steps 64 "
                                    "--set n_envs=2 --set learning_starts=32 --seed 0 --out RUN")
-    assert_usage_error(run_cli("train-policy", "--geometry", "cylinder", "--steps", "64", "--out", str(out)),
+    assert_usage_error(run_in_process("train-policy", "--geometry", "cylinder", "--steps", "64", "--out", str(out)),
                        "exists and is not an empty folder")
 
 

@@ -22,7 +22,7 @@ from forgerl.surrogate.runs import evaluate_run, train_run
 from forgerl.surrogate.tables import numpy_lookup, torch_lookup, yield_table
 from forgerl.surrogate.train import TrainSettings, structure_for
 from forgerl.surrogate.vec_env import SurrogateVecEnv
-from tests.cli import assert_usage_error, run_cli
+from tests.cli import assert_usage_error, run_in_process
 
 
 def random_surrogate(geometry, family, seed=0):
@@ -257,16 +257,16 @@ def test_small_fit_reaches_the_stated_error(tiny_dataset, tmp_path):
 
 
 def test_train_command_bad_input(tiny_dataset, tmp_path):
-    assert_usage_error(run_cli("train-surrogate", "--data", str(tmp_path), "--out", str(tmp_path / "o")),
+    assert_usage_error(run_in_process("train-surrogate", "--data", str(tmp_path), "--out", str(tmp_path / "o")),
                        "holds no dataset")
     (tmp_path / "file").write_text("x")
-    assert_usage_error(run_cli("train-surrogate", "--data", str(tiny_dataset), "--out", str(tmp_path / "file")),
+    assert_usage_error(run_in_process("train-surrogate", "--data", str(tiny_dataset), "--out", str(tmp_path / "file")),
                        "not a folder")
     assert (tmp_path / "file").read_text() == "x"
-    assert_usage_error(run_cli("eval-surrogate", str(tmp_path / "nothing"), "--data", str(tiny_dataset)),
+    assert_usage_error(run_in_process("eval-surrogate", str(tmp_path / "nothing"), "--data", str(tiny_dataset)),
                        "no surrogate at")
     for floor in ("0", "1.5", "-0.1"):
-        assert_usage_error(run_cli("train-surrogate", "--data", str(tiny_dataset), "--out", str(tmp_path / "o"),
+        assert_usage_error(run_in_process("train-surrogate", "--data", str(tiny_dataset), "--out", str(tmp_path / "o"),
                                    "--force-floor", floor), "force floor")
     assert not (tmp_path / "o").exists()
 
