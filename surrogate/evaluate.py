@@ -5,7 +5,9 @@
   current force over the intervals whose force is at least ``RELATIVE_FORCE_FLOOR`` of the peak: on the bone
   the force before the shaft is ≈ 1/15 of its peak, and that stretch is what a policy reading F steers by)
   over the whole episode, reported for λ_global inside the training range 0.95 … 1.28 and outside it, per
-  velocity-profile family, with the best, median and worst episode.
+  velocity-profile family, with the best, median and worst episode; and by die position (``by_position``),
+  which finds errors tied to one place in the stroke, such as a contact event of the FE mesh that the model's
+  smooth die-position features spread out.
 - **One step**: the error of a single interval from the FE's own state — for the black-box the FE's previous
   σ and F (teacher forcing); for the grey-box the FE's plastic strain of the governing group at the interval's
   start (its other state entries, which the FE does not store, from the model's own open-loop run).
@@ -142,6 +144,31 @@ def error_table(iv: Intervals, prediction: dict[str, np.ndarray]) -> dict[str, A
     }
 
 
+POSITION_WINDOWS = 40
+"""Equal windows of the stroke in the open-loop error by die position (0.44 mm on the bone, 0.055 mm on the
+cylinder: finer than the model's die-position features)."""
+
+
+def by_position(iv: Intervals, prediction: dict[str, np.ndarray], stroke_mm: float) -> list[dict[str, float]]:
+    """σ RMSE (MPa) and F RMSE (kN) of the intervals ending in each of ``POSITION_WINDOWS`` equal windows of the
+    stroke (mm), by the FE's die position at the interval's end; windows no interval ends in are left out."""
+    edges = np.linspace(0.0, stroke_mm, POSITION_WINDOWS + 1)
+    window = np.clip(np.searchsorted(edges, iv.d0 + iv.v * iv.dt, side="right") - 1, 0, POSITION_WINDOWS - 1)
+    sigma_error = prediction["sigma"] - iv.sigma()
+    force_error_kn = (prediction["force"] - iv.force) / 1000.0
+    rows = []
+    for k in np.unique(window):
+        inside = window == k
+        rows.append({
+            "from_mm": float(edges[k]),
+            "to_mm": float(edges[k + 1]),
+            "intervals": int(inside.sum()),
+            "sigma_rmse_mpa": float(np.sqrt(np.mean(sigma_error[inside] ** 2))),
+            "force_rmse_kn": float(np.sqrt(np.mean(force_error_kn[inside] ** 2))),
+        })
+    return rows
+
+
 def closed_loop(surrogate: Surrogate, *, workers: int = 1, mesh: str | None = None, seed: int = 0) -> dict[str, Any]:
     """The baselines on the surrogate and on the FE, five test surfaces each (module docstring)."""
     from forgerl.episode import draw_surface
@@ -196,10 +223,15 @@ def _compare(fe: dict[str, Any], model: dict[str, Any]) -> dict[str, Any]:
 
 
 def plot(
-    iv: Intervals, prediction: dict[str, np.ndarray], errors: dict[str, Any], loop: dict[str, Any] | None, out: Path
+    iv: Intervals,
+    prediction: dict[str, np.ndarray],
+    errors: dict[str, Any],
+    positions: list[dict[str, float]],
+    loop: dict[str, Any] | None,
+    out: Path,
 ) -> list[str]:
     """σ and F of surrogate vs FE over the best, median and worst held-out episode; the error against
-    λ_global; the closed-loop σ(t) on both processes. Returns the files written."""
+    λ_global and against the die position; the closed-loop σ(t) on both processes. Returns the files written."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -244,6 +276,18 @@ def plot(
     figure.savefig(out / "error_vs_scale.png", dpi=110)
     plt.close(figure)
     written.append("error_vs_scale.png")
+
+    figure, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+    centres = [0.5 * (w["from_mm"] + w["to_mm"]) for w in positions]
+    width = positions[0]["to_mm"] - positions[0]["from_mm"]
+    axes[0].bar(centres, [w["sigma_rmse_mpa"] for w in positions], width=0.9 * width)
+    axes[0].set(ylabel="σ RMSE (MPa)", title="open-loop error by die position (interval end)")
+    axes[1].bar(centres, [w["force_rmse_kn"] for w in positions], width=0.9 * width, color="tab:orange")
+    axes[1].set(xlabel="die displacement (mm)", ylabel="F RMSE (kN)")
+    figure.tight_layout()
+    figure.savefig(out / "error_vs_position.png", dpi=110)
+    plt.close(figure)
+    written.append("error_vs_position.png")
 
     if loop is not None:
         figure, axes = plt.subplots(1, len(loop["trajectories"]), figsize=(15, 4), sharey=True)

@@ -151,6 +151,7 @@ def evaluate_run(
     held = intervals_with_progress(dataset, geometry, ids, "surfaces", progress)
     prediction = E.open_loop(surrogate, held)
     errors = E.error_table(held, prediction)
+    positions = E.by_position(held, prediction, geometry.stroke_mm)
     step = E.error_table(held, E.one_step(surrogate, held))
     figures: dict[str, Any] = {
         "geometry": geometry.name,
@@ -158,6 +159,7 @@ def evaluate_run(
         "model": str(model),
         "evaluated_on": evaluated_on,
         "open_loop": {k: errors[k] for k in ("all", "in_range", "out_of_range", "per_family")},
+        "open_loop_by_position": positions,
         "one_step": {k: step[k] for k in ("all", "in_range", "out_of_range", "per_family")},
         "out_of_distribution_share": float(np.mean(prediction["ood"])),
         "max_displacement_mismatch_mm": float(np.max(np.abs(prediction["d"] - (held.d0 + held.v * held.dt)))),
@@ -167,5 +169,5 @@ def evaluate_run(
         loop = E.closed_loop(surrogate, workers=workers)
         figures["closed_loop"] = loop["controllers"]
     if plot is not None:
-        save(figures, "plots", "--plot", lambda: E.plot(held, prediction, errors, loop, plot))
+        save(figures, "plots", "--plot", lambda: E.plot(held, prediction, errors, positions, loop, plot))
     return figures

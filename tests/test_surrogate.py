@@ -217,6 +217,29 @@ def test_force_error_is_stated_against_the_peak_and_against_the_current_force(ti
     assert 0.0 < table["force_rms_pct_of_peak"] < 2.0
 
 
+def test_the_open_loop_error_by_die_position_finds_an_error_at_one_place_in_the_stroke(tiny_dataset):
+    """An error of 3 kN and 0.5 MPa on exactly the intervals ending between 40 and 45 % of the stroke shows up
+    in the windows there and nowhere else; every interval is counted once."""
+    from forgerl.surrogate import data as D
+    from forgerl.surrogate.evaluate import POSITION_WINDOWS, by_position
+
+    dataset, geometry = D.load(tiny_dataset)
+    iv = D.intervals(dataset, geometry, [r["rollout_id"] for r in dataset.rollouts])
+    end = (iv.d0 + iv.v * iv.dt) / geometry.stroke_mm
+    place = (end >= 0.4) & (end < 0.45)
+    assert place.any()
+    rows = by_position(iv, {"sigma": iv.sigma() + 0.5 * place, "force": iv.force + 3000.0 * place},
+                       geometry.stroke_mm)
+    assert sum(r["intervals"] for r in rows) == iv.size
+    assert len(rows) <= POSITION_WINDOWS
+    for r in rows:
+        lo, hi = r["from_mm"] / geometry.stroke_mm, r["to_mm"] / geometry.stroke_mm
+        if lo >= 0.4 - 1e-9 and hi <= 0.45 + 1e-9:
+            assert r["force_rmse_kn"] == pytest.approx(3.0) and r["sigma_rmse_mpa"] == pytest.approx(0.5)
+        else:
+            assert r["force_rmse_kn"] == 0.0 and r["sigma_rmse_mpa"] == 0.0
+
+
 def test_the_force_loss_is_relative_above_its_floor(tiny_dataset):
     """With a force floor f the training loss counts a 2 % force error as 2 % wherever |F| ≥ f × the episode's
     peak and as 2 |F| / (f × peak) below; at f = 1 it is the error in % of the peak, as before the option."""
@@ -243,8 +266,13 @@ def test_small_fit_reaches_the_stated_error(tiny_dataset, tmp_path):
         assert (tmp_path / "run" / name).is_file()
     again = train_run(tiny_dataset, tmp_path / "run2", TrainSettings(iterations=300, seed=1), progress=False)
     assert again["final_loss"] == figures["final_loss"]  # the seed reproduces the run
-    evaluation = evaluate_run(tmp_path / "run", tiny_dataset, closed_loop=False, progress=False)
+    evaluation = evaluate_run(tmp_path / "run", tiny_dataset, closed_loop=False, progress=False,
+                              plot=tmp_path / "figures")
     assert evaluation["open_loop"]["all"]["sigma_rmse_mpa"] == pytest.approx(held["sigma_rmse_mpa"], rel=1e-9)
+    positions = evaluation["open_loop_by_position"]
+    assert sum(w["intervals"] for w in positions) == evaluation["open_loop"]["all"]["intervals"]
+    assert max(w["sigma_rmse_mpa"] for w in positions) >= held["sigma_rmse_mpa"]
+    assert (tmp_path / "figures" / "error_vs_position.png").stat().st_size > 0
     assert evaluation["max_displacement_mismatch_mm"] < 1e-9
     # On its dataset grown by two rollouts, the model has not seen its held-out split nor the two new ones.
     grown = tmp_path / "grown"
