@@ -38,7 +38,8 @@ def _run_train(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _configure_eval(p: argparse.ArgumentParser) -> None:
-    p.add_argument("model", type=path_option, help="a train-surrogate run folder or model file")
+    p.add_argument("model", type=path_option,
+                   help="a train-surrogate run folder, a model file, or 'shipped' (the geometry's default model)")
     p.add_argument("--data", type=path_option, required=True, metavar="DIR", help="dataset folder")
     p.add_argument("--plot", type=path_option, metavar="OUT", help="write the figures into this folder")
     p.add_argument("--no-closed-loop", action="store_true", help="skip the closed-loop runs on the FE")

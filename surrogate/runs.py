@@ -25,7 +25,7 @@ from forgerl.locks import folder_lock
 from forgerl.paths import check_output_folder, save
 from forgerl.surrogate import data as D
 from forgerl.surrogate import evaluate as E
-from forgerl.surrogate.artifact import MODEL_FILE, Surrogate, load, regenerate_command
+from forgerl.surrogate.artifact import MODEL_FILE, Surrogate, regenerate_command, resolve
 from forgerl.surrogate.train import TrainSettings, fit, monitored_range, structure_for
 
 RUN_FILES = ("settings.json", "losses.csv", MODEL_FILE, "metrics.json")
@@ -145,7 +145,7 @@ def evaluate_run(
     dataset of the same geometry every rollout is new to the model.
     """
     dataset, geometry = D.load(data)
-    surrogate = load(model, geometry.name)
+    surrogate = resolve(model, geometry.name)
     check_output_folder(plot, "--plot")
     ids, evaluated_on = unseen_rollouts(surrogate, dataset, data)
     held = intervals_with_progress(dataset, geometry, ids, "surfaces", progress)

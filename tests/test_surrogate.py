@@ -2,6 +2,7 @@
 
 import math
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -282,6 +283,9 @@ def test_small_fit_reaches_the_stated_error(tiny_dataset, tmp_path):
     on_grown = evaluate_run(tmp_path / "run", grown, closed_loop=False, progress=False)
     assert on_grown["evaluated_on"].startswith("held-out split and the rollouts added since")
     assert on_grown["open_loop"]["all"]["episodes"] == held["episodes"] + 2
+    shipped = evaluate_run(Path("shipped"), tiny_dataset, closed_loop=False, progress=False)
+    assert shipped["evaluated_on"] == "every rollout (another dataset)"
+    assert shipped["open_loop"]["all"]["episodes"] == 12
 
 
 def test_train_command_bad_input(tiny_dataset, tmp_path):
