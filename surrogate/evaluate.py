@@ -145,8 +145,8 @@ def error_table(iv: Intervals, prediction: dict[str, np.ndarray]) -> dict[str, A
 
 
 POSITION_WINDOWS = 40
-"""Equal windows of the stroke in the open-loop error by die position (0.44 mm on the bone, 0.055 mm on the
-cylinder: finer than the model's die-position features)."""
+"""Equal windows of the stroke in the open-loop error by die position: 0.44 mm on the bone (its die-position
+features are 0.35 mm wide, 0.73 mm apart), 0.055 mm on the cylinder."""
 
 
 def by_position(iv: Intervals, prediction: dict[str, np.ndarray], stroke_mm: float) -> list[dict[str, float]]:
