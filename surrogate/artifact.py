@@ -39,7 +39,8 @@ def regenerate_command(dataset_config: dict[str, Any], settings: dict[str, Any])
         for key, value in sorted((dataset_config.get("backend_kwargs") or {}).items()) if value is not None
     )
     floor = settings.get("force_floor", 1.0)
-    fit_options = "" if floor == 1.0 else f" --force-floor {floor:g}"
+    fit_options = ("" if floor == 1.0 else f" --force-floor {floor:g}") + (
+        " --contact-events" if settings.get("contact_events") else "")
     return (
         f"forgerl generate-dataset --geometry {g} --episodes {dataset_config['episodes']} "
         f"--seed {dataset_config['seed']}{backend} --workers 2 --out runs/ds_{g} && "
@@ -108,6 +109,7 @@ def _parse(data: Any, source: str, geometry: str | None) -> Surrogate:
         raise InputError(f"{source} is a surrogate of the {header['geometry']}, not of the {geometry}")
     structure = header.pop("structure")
     structure["groups"] = tuple(structure["groups"])
+    structure["event_positions"] = tuple(structure.get("event_positions", ()))
     meta = {k: v for k, v in header.items() if k not in ("schema_version", "geometry", "dataset_hash")}
     return Surrogate(
         geometry=header["geometry"],

@@ -22,6 +22,8 @@ def _configure_train(p: argparse.ArgumentParser) -> None:
         metavar="F",
         help="grey-box force error in %% of max(|F|, F x the episode's peak), 0 < F <= 1 (default 1: %% of the peak)",
     )
+    p.add_argument("--contact-events", action="store_true",
+                   help="a sharp die-position step at each contact event of the FE mesh found in the data")
     p.add_argument("--force", action="store_true", help="replace a run already in --out")
 
 
@@ -33,7 +35,8 @@ def _run_train(args: argparse.Namespace) -> dict[str, Any]:
     from forgerl.surrogate.train import TrainSettings
 
     iterations = args.iterations or DEFAULT_ITERATIONS[args.family]
-    settings = TrainSettings(family=args.family, iterations=iterations, seed=args.seed, force_floor=args.force_floor)
+    settings = TrainSettings(family=args.family, iterations=iterations, seed=args.seed, force_floor=args.force_floor,
+                             contact_events=args.contact_events)
     return train_run(args.data, args.out, settings, force=args.force, progress=not args.json)
 
 

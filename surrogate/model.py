@@ -23,7 +23,11 @@ rate), predicting normalised deltas of σ and F with a log-variance each; the en
 the spread its uncertainty. The state is the previous (σ, F).
 
 Die position enters both through a fixed basis of smooth steps tanh((d/stroke − c)/0.02) at 24 centres, so a
-small network can place a sharp change (the bone's shaft contact) anywhere in the stroke.
+small network can place a sharp change (the bone's shaft contact) anywhere in the stroke. A step of that basis is
+0.35 mm wide on the bone, wider than a contact event of the FE mesh, where the force jumps by ≈ 10 % within one
+interval as a row of nodes meets the die; a model can add one sharp step tanh((d₁/stroke − e)/0.003) per such
+event, at the interval's end position d₁ (the measured force is the end's), at the positions e that
+``forgerl.surrogate.train.contact_events`` finds in its training data.
 """
 
 from __future__ import annotations
@@ -46,6 +50,8 @@ BASIS_CENTRES = np.linspace(0.02, 0.98, 24)
 """Centres (fraction of the stroke) of the die-position step basis."""
 BASIS_WIDTH = 0.02
 """Width (fraction of the stroke) of each basis step."""
+EVENT_WIDTH = 0.003
+"""Width (fraction of the stroke) of a contact-event step: 0.05 mm on the bone, less than an interval's travel."""
 
 MIN_LOG10_RATE = -5.0
 """Floor of log10 of a material point's rate (1/s) before the lookup (the table's lowest rate)."""
@@ -65,6 +71,8 @@ class Structure:
     :param force_points: K, the grey-box's force points.
     :param hidden: width of each hidden layer.
     :param ensemble: M, the black-box's members.
+    :param event_positions: die positions (fractions of the stroke) of the FE mesh's contact events, one sharp
+        step feature each (module docstring); none by default.
     """
 
     family: str
@@ -77,6 +85,7 @@ class Structure:
     force_points: int = 4
     hidden: int = 48
     ensemble: int = 5
+    event_positions: tuple[float, ...] = ()
 
     @property
     def state_size(self) -> int:
@@ -85,7 +94,7 @@ class Structure:
 
     @property
     def feature_size(self) -> int:
-        return BASIS_CENTRES.size + 4 + (3 if self.family == "black" else 0)
+        return BASIS_CENTRES.size + 4 + (3 if self.family == "black" else 0) + len(self.event_positions)
 
     @property
     def output_size(self) -> int:
@@ -113,7 +122,11 @@ def interval_kinematics(s: Structure, ops: Any, d0: Any, v: Any, dt: Any, v_prev
     basis = ops.tanh((position - ops.const(BASIS_CENTRES[:, None], position)) / BASIS_WIDTH)
     log_speed = ops.log(v / s.initial_velocity_mm_s)
     jump = ops.log(v / v_prev)
-    features = ops.vcat([basis, 2.0 * position - 1.0, 0.5 * log_speed, 0.1 * log_speed * log_speed, jump])
+    parts = [basis, 2.0 * position - 1.0, 0.5 * log_speed, 0.1 * log_speed * log_speed, jump]
+    if s.event_positions:
+        end = d1 / s.stroke_mm
+        parts.append(ops.tanh((end - ops.const(np.array(s.event_positions)[:, None], end)) / EVENT_WIDTH))
+    features = ops.vcat(parts)
     return {
         "strain_increment": ops.log(h0 / h1),
         "h_mid": h_mid,

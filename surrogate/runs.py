@@ -26,7 +26,7 @@ from forgerl.paths import check_output_folder, save
 from forgerl.surrogate import data as D
 from forgerl.surrogate import evaluate as E
 from forgerl.surrogate.artifact import MODEL_FILE, Surrogate, regenerate_command, resolve
-from forgerl.surrogate.train import TrainSettings, fit, monitored_range, structure_for
+from forgerl.surrogate.train import TrainSettings, contact_events, fit, monitored_range, structure_for
 
 RUN_FILES = ("settings.json", "losses.csv", MODEL_FILE, "metrics.json")
 
@@ -58,7 +58,8 @@ def train_run(
     train = intervals_with_progress(dataset, geometry, train_ids, "surfaces (train)", progress)
     held = intervals_with_progress(dataset, geometry, held_ids, "surfaces (held out)", progress)
     prepared = time.perf_counter() - start
-    structure = structure_for(geometry, settings)
+    events = contact_events(train, geometry.stroke_mm) if settings.contact_events else ()
+    structure = structure_for(geometry, settings, events)
     weights, losses, fit_time = fit(structure, train, settings, progress=progress)
     low, high = monitored_range(structure, weights, train)
     dataset_hash = D.dataset_hash(data)

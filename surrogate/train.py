@@ -52,6 +52,8 @@ class TrainSettings:
     :param force_floor: the grey-box's force error is counted in % of max(|F|, force_floor × the episode's peak
         force), 0 < force_floor ≤ 1. At 1 it is % of the peak; smaller counts the small forces relative to
         themselves — the bone's force before the shaft contact is ≈ 1/15 of its peak, and a policy reads it.
+    :param contact_events: give the model a sharp die-position step at each contact event of the FE mesh that
+        ``contact_events`` finds in the training rollouts (``forgerl.surrogate.model``).
     """
 
     family: str = "grey"
@@ -62,6 +64,7 @@ class TrainSettings:
     ensemble: int = 5
     seed: int = 0
     force_floor: float = 1.0
+    contact_events: bool = False
 
     def __post_init__(self) -> None:
         if self.family not in M.FAMILIES:
@@ -82,8 +85,40 @@ class TrainSettings:
         return asdict(self)
 
 
-def structure_for(geometry: Geometry, settings: TrainSettings) -> M.Structure:
-    """The model structure of a geometry: its dimensions, measured groups and the nominal area at d = 0."""
+EVENT_JUMP = 0.04
+"""Rise of F/σ within one interval (relative) that counts as a contact event's jump."""
+EVENT_SHARE = 0.5
+"""Share of the rollouts that must jump at a position for it to be an event of the mesh, not of a profile."""
+EVENT_SPAN = 0.025
+"""Widest spread (fraction of the stroke) of one event's jumps over the rollouts; wider clusters (the stretch
+after the bone's shaft contact, where the force rises in many small jumps) are not one event."""
+
+
+def contact_events(train: Intervals, stroke_mm: float) -> tuple[float, ...]:
+    """Die positions (fractions of the stroke, at the interval's end) where the force per unit stress jumps by
+    more than ``EVENT_JUMP`` within one interval in at least ``EVENT_SHARE`` of the rollouts, within
+    ``EVENT_SPAN``: the median position of each such cluster of jumps. The first 2 % of the stroke (the
+    elastic loading, where F/σ is not settled) is left out."""
+    sigma, end = train.sigma(), (train.d0 + train.v * train.dt) / stroke_mm
+    positions, rollouts = [], []
+    pieces = train.episode_slices()
+    for i, piece in enumerate(pieces):
+        ratio = train.force[piece] / np.maximum(sigma[piece], 1.0)
+        jumps = (ratio[1:] > (1.0 + EVENT_JUMP) * ratio[:-1]) & (end[piece][1:] > 0.02)
+        positions.extend(end[piece][1:][jumps])
+        rollouts.extend([i] * int(jumps.sum()))
+    order = np.argsort(positions)
+    positions, rollouts = np.asarray(positions)[order], np.asarray(rollouts, dtype=int)[order]
+    clusters = np.split(np.arange(positions.size), np.where(np.diff(positions) > 0.01)[0] + 1)
+    return tuple(
+        round(float(np.median(positions[c])), 5) for c in clusters
+        if c.size and len(set(rollouts[c])) >= EVENT_SHARE * len(pieces) and np.ptp(positions[c]) <= EVENT_SPAN
+    )
+
+
+def structure_for(geometry: Geometry, settings: TrainSettings, events: tuple[float, ...] = ()) -> M.Structure:
+    """The model structure of a geometry: its dimensions, measured groups and the nominal area at d = 0, with
+    contact-event steps at ``events`` (fractions of the stroke) if the settings ask for them."""
     return M.Structure(
         family=settings.family,
         half_height_mm=geometry.half_height_mm,
@@ -95,6 +130,7 @@ def structure_for(geometry: Geometry, settings: TrainSettings) -> M.Structure:
         force_points=settings.force_points,
         hidden=settings.hidden,
         ensemble=settings.ensemble,
+        event_positions=events if settings.contact_events else (),
     )
 
 

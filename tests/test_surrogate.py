@@ -1,5 +1,6 @@
 """The surrogate: one model function in three back-ends, its Process and VecEnv, artifacts, a small fit."""
 
+import dataclasses
 import math
 import shutil
 from pathlib import Path
@@ -27,8 +28,10 @@ from tests.cli import assert_usage_error, run_in_process
 
 
 def random_surrogate(geometry, family, seed=0):
-    """A model with random weights (larger than the initial ones, so every path matters)."""
-    s = structure_for(geometry, TrainSettings(family=family, hidden=16, ensemble=3))
+    """A model with random weights (larger than the initial ones, so every path matters); the bone's with two
+    contact-event steps, so the export, batch and round-trip tests cover them."""
+    events = (0.3, 0.61) if geometry is BONE else ()
+    s = structure_for(geometry, TrainSettings(family=family, hidden=16, ensemble=3, contact_events=True), events)
     rng = np.random.default_rng(seed)
     weights = {k: v + 0.3 * rng.standard_normal(v.shape) for k, v in M.initial_weights(s, rng).items()}
     n = len(M.monitored_features(s, NumpyOps, np.zeros((s.state_size, 1)), _kin(s, 0.0, 0.01)))
@@ -180,7 +183,7 @@ def test_artifact_round_trip_and_checks(tmp_path):
     path = tmp_path / "model.npz"
     surrogate.save(path)
     loaded = load(tmp_path, "bone")
-    assert loaded.structure == surrogate.structure
+    assert loaded.structure == surrogate.structure and loaded.structure.event_positions == (0.3, 0.61)
     for k, v in surrogate.weights.items():
         np.testing.assert_array_equal(loaded.weights[k], v)
     with pytest.raises(InputError, match="surrogate of the bone, not of the cylinder"):
@@ -239,6 +242,30 @@ def test_the_open_loop_error_by_die_position_finds_an_error_at_one_place_in_the_
             assert r["force_rmse_kn"] == pytest.approx(3.0) and r["sigma_rmse_mpa"] == pytest.approx(0.5)
         else:
             assert r["force_rmse_kn"] == 0.0 and r["sigma_rmse_mpa"] == 0.0
+
+
+def test_contact_events_are_where_most_rollouts_jump_and_give_a_sharp_step(tiny_dataset):
+    """The homogeneous process has no contact events; a 10 % force jump at 55 % of the stroke in every rollout
+    is one, found within one interval's travel, and a model with it has a feature that steps there from −1 to
+    +1 within ±0.6 % of the stroke (0.1 mm on the bone); the same jump in a third of the rollouts is a
+    profile's, not the mesh's."""
+    from forgerl.surrogate import data as D
+    from forgerl.surrogate.train import contact_events
+
+    dataset, geometry = D.load(tiny_dataset)
+    iv = D.intervals(dataset, geometry, [r["rollout_id"] for r in dataset.rollouts])
+    assert contact_events(iv, geometry.stroke_mm) == ()
+    end = (iv.d0 + iv.v * iv.dt) / geometry.stroke_mm
+    jumped = dataclasses.replace(iv, force=np.where(end > 0.55, 1.1, 1.0) * iv.force)
+    (event,) = contact_events(jumped, geometry.stroke_mm)
+    assert 0.55 <= event <= 0.55 + np.max(iv.v * iv.dt) / geometry.stroke_mm
+    few = dataclasses.replace(iv, force=np.where((end > 0.55) & (iv.row % 3 == 0), 1.1, 1.0) * iv.force)
+    assert contact_events(few, geometry.stroke_mm) == ()
+    s = structure_for(geometry, TrainSettings(contact_events=True), (event,))
+    assert s.feature_size == structure_for(geometry, TrainSettings()).feature_size + 1
+    below, above = ((event + sign * 0.006) * geometry.stroke_mm for sign in (-1, 1))
+    steps = [float(_kin(s, d, 1e-6)["features"][-1, 0]) for d in (below, above)]
+    assert steps[0] < -0.95 and steps[1] > 0.95
 
 
 def test_the_force_loss_is_relative_above_its_floor(tiny_dataset):
