@@ -51,7 +51,7 @@ BASIS_CENTRES = np.linspace(0.02, 0.98, 24)
 BASIS_WIDTH = 0.02
 """Width (fraction of the stroke) of each basis step."""
 EVENT_WIDTH = 0.003
-"""Width (fraction of the stroke) of a contact-event step: 0.05 mm on the bone, less than an interval's travel."""
+"""Width (fraction of the stroke) of a contact-event step: 0.05 mm on the bone, about one interval's die travel."""
 
 MIN_LOG10_RATE = -5.0
 """Floor of log10 of a material point's rate (1/s) before the lookup (the table's lowest rate)."""

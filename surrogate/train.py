@@ -89,6 +89,8 @@ EVENT_JUMP = 0.04
 """Rise of F/σ within one interval (relative) that counts as a contact event's jump."""
 EVENT_SHARE = 0.5
 """Share of the rollouts that must jump at a position for it to be an event of the mesh, not of a profile."""
+EVENT_GAP = 0.01
+"""Gap (fraction of the stroke) between two jump positions that separates two events."""
 EVENT_SPAN = 0.025
 """Widest spread (fraction of the stroke) of one event's jumps over the rollouts; wider clusters (the stretch
 after the bone's shaft contact, where the force rises in many small jumps) are not one event."""
@@ -109,7 +111,7 @@ def contact_events(train: Intervals, stroke_mm: float) -> tuple[float, ...]:
         rollouts.extend([i] * int(jumps.sum()))
     order = np.argsort(positions)
     positions, rollouts = np.asarray(positions)[order], np.asarray(rollouts, dtype=int)[order]
-    clusters = np.split(np.arange(positions.size), np.where(np.diff(positions) > 0.01)[0] + 1)
+    clusters = np.split(np.arange(positions.size), np.where(np.diff(positions) > EVENT_GAP)[0] + 1)
     return tuple(
         round(float(np.median(positions[c])), 5) for c in clusters
         if c.size and len(set(rollouts[c])) >= EVENT_SHARE * len(pieces) and np.ptp(positions[c]) <= EVENT_SPAN
