@@ -107,7 +107,7 @@ def observability(
     unit = open_loop(surrogate, dataclasses.replace(iv, tables=np.repeat(base, len(iv.rollout_ids), axis=0)))
     true = open_loop(surrogate, iv)
     sigma = iv.sigma()
-    end_strain = -np.log1p(-np.minimum(iv.d0 + iv.v * iv.dt, geometry.stroke_mm) / geometry.half_height_mm)
+    end_strain = -np.log1p(-np.minimum(iv.end_displacement(), geometry.stroke_mm) / geometry.half_height_mm)
     lam = iv.global_scale[iv.row]
     in_range = (lam >= TRAINING_RANGE[0]) & (lam <= TRAINING_RANGE[1])
     counted = in_range & (end_strain >= PLASTIC_STRAIN)

@@ -80,6 +80,10 @@ class Intervals:
         """σ (MPa): the largest group stress of each interval."""
         return self.groups.max(axis=0)
 
+    def end_displacement(self) -> np.ndarray:
+        """Die displacement (mm) at each interval's end, where σ and F are measured."""
+        return self.d0 + self.v * self.dt
+
 
 def dataset_hash(directory: Path) -> str:
     """SHA-256 of the manifest's config and shard checksums: what a model was trained on."""

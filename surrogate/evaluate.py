@@ -153,7 +153,7 @@ def by_position(iv: Intervals, prediction: dict[str, np.ndarray], stroke_mm: flo
     """σ RMSE (MPa) and F RMSE (kN) of the intervals ending in each of ``POSITION_WINDOWS`` equal windows of the
     stroke (mm), by the FE's die position at the interval's end; windows no interval ends in are left out."""
     edges = np.linspace(0.0, stroke_mm, POSITION_WINDOWS + 1)
-    window = np.clip(np.searchsorted(edges, iv.d0 + iv.v * iv.dt, side="right") - 1, 0, POSITION_WINDOWS - 1)
+    window = np.clip(np.searchsorted(edges, iv.end_displacement(), side="right") - 1, 0, POSITION_WINDOWS - 1)
     sigma_error = prediction["sigma"] - iv.sigma()
     force_error_kn = (prediction["force"] - iv.force) / 1000.0
     rows = []

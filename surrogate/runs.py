@@ -163,7 +163,7 @@ def evaluate_run(
         "open_loop_by_position": positions,
         "one_step": {k: step[k] for k in ("all", "in_range", "out_of_range", "per_family")},
         "out_of_distribution_share": float(np.mean(prediction["ood"])),
-        "max_displacement_mismatch_mm": float(np.max(np.abs(prediction["d"] - (held.d0 + held.v * held.dt)))),
+        "max_displacement_mismatch_mm": float(np.max(np.abs(prediction["d"] - held.end_displacement()))),
     }
     loop = None
     if closed_loop:

@@ -101,7 +101,7 @@ def contact_events(train: Intervals, stroke_mm: float) -> tuple[float, ...]:
     more than ``EVENT_JUMP`` within one interval in at least ``EVENT_SHARE`` of the rollouts, within
     ``EVENT_SPAN``: the median position of each such cluster of jumps. The first 2 % of the stroke (the
     elastic loading, where F/σ is not settled) is left out."""
-    sigma, end = train.sigma(), (train.d0 + train.v * train.dt) / stroke_mm
+    sigma, end = train.sigma(), train.end_displacement() / stroke_mm
     positions, rollouts = [], []
     pieces = train.episode_slices()
     for i, piece in enumerate(pieces):
