@@ -160,7 +160,7 @@ def test_only_privileged_controllers_see_the_surface():
 )
 def test_bad_mpc_settings_are_one_line_and_exit_2(argument, fragment):
     result = run_in_process("evaluate", "--geometry", "cylinder", "--controller", "mpc", "--backend", "homogeneous",
-                     "--controller-arg", argument, "--json")
+                            "--controller-arg", argument, "--json")
     assert_usage_error(result, fragment)
 
 
@@ -227,7 +227,7 @@ def test_report_completes_when_a_controller_fails(tmp_path):
 
 def test_report_unknown_controller_is_one_line_before_any_run(tmp_path):
     result = run_in_process("report", "--geometry", "cylinder", "--backend", "homogeneous", "--controllers", "pid,mcp",
-                     "--out", str(tmp_path / "r"), "--json")
+                            "--out", str(tmp_path / "r"), "--json")
     assert_usage_error(result, "'mcp'", "allowed:")
     assert not (tmp_path / "r").exists()
 

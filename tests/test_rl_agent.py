@@ -206,21 +206,22 @@ def test_protocol_surfaces_are_prefix_stable_and_in_range():
 def test_bad_input_is_one_line_and_exit_2(tmp_path, surrogate_file):
     out = str(tmp_path / "run")
     assert_usage_error(run_in_process("train-policy", "--geometry", "cylinder", "--algo", "ppo", "--steps", "5",
-                               "--out", out), "unknown algorithm 'ppo'; allowed: ddpg, td3, sac")
+                                      "--out", out), "unknown algorithm 'ppo'; allowed: ddpg, td3, sac")
     assert_usage_error(run_in_process("train-policy", "--geometry", "disc", "--steps", "5", "--out", out),
                        "--geometry 'disc' is not allowed")
     assert_usage_error(run_in_process("train-policy", "--geometry", "cylinder", "--out", out,
-                               "--surrogate", str(surrogate_file)), "give a budget")
+                                      "--surrogate", str(surrogate_file)), "give a budget")
     assert_usage_error(run_in_process("train-policy", "--geometry", "cylinder", "--steps", "5", "--out", out,
-                               "--set", "n_envs=0", "--surrogate", str(surrogate_file)), "n_envs=0 is not allowed")
+                                      "--set", "n_envs=0", "--surrogate", str(surrogate_file)),
+                       "n_envs=0 is not allowed")
     assert_usage_error(run_in_process("train-policy", "--geometry", "cylinder", "--steps", "5", "--out", out,
-                               "--set", "gama=0.9"), "unknown preset field(s) gama")
+                                      "--set", "gama=0.9"), "unknown preset field(s) gama")
     assert_usage_error(run_in_process("validate-policy", str(tmp_path / "none.zip"), "--geometry", "cylinder",
-                               "--protocol", "test", "--out", out), "no agent at")
+                                      "--protocol", "test", "--out", out), "no agent at")
     assert_usage_error(run_in_process("validate-policy", "shipped", "--geometry", "cylinder", "--protocol", "all",
-                               "--out", out), "unknown protocol 'all'")
+                                      "--out", out), "unknown protocol 'all'")
     assert_usage_error(run_in_process("validate-policy", "shipped", "--geometry", "cylinder", "--protocol", "test",
-                               "--out", out, "--workers", "99"), "--workers must be between 1 and")
+                                      "--out", out, "--workers", "99"), "--workers must be between 1 and")
 
 
 def test_a_validation_cache_made_by_another_agent_is_refused(tmp_path, short_run, surrogate_file):
@@ -235,7 +236,7 @@ def test_a_validation_cache_made_by_another_agent_is_refused(tmp_path, short_run
     # The CLI stamps the folder with the agent file's hash before any episode runs.
     out, _ = short_run
     result = run_in_process("validate-policy", str(out / LAST), "--geometry", "cylinder", "--protocol", "random",
-                     "--surfaces", "1", "--surrogate", str(surrogate_file), "--out", str(tmp_path / "cache"))
+                            "--surfaces", "1", "--surrogate", str(surrogate_file), "--out", str(tmp_path / "cache"))
     assert_usage_error(result, "holds episodes made with another agent_sha256, surrogate_sha256")
     assert json.loads((folder / "made_by.json").read_text()) == made_by  # the old record is kept
 
@@ -280,7 +281,7 @@ def test_validation_refuses_by_default_a_surrogate_the_agent_was_not_trained_on(
     _, shipped = load_agent(None, "bone")
     assert trained_on(shipped, model_hash(None, "bone"), load_shipped("bone").dataset_hash)
     result = run_in_process("validate-policy", str(out / LAST), "--geometry", "cylinder", "--protocol", "random",
-                     "--surfaces", "1", "--out", str(tmp_path / "cache"))
+                            "--surfaces", "1", "--out", str(tmp_path / "cache"))
     assert_usage_error(result, "was trained on another surrogate than 'shipped' (the default here); pass --surrogate")
     assert not (tmp_path / "cache").exists()  # refused before any episode or stamp
 

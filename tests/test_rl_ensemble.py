@@ -6,7 +6,6 @@ import json
 import numpy as np
 import pytest
 
-from forgerl import cli
 from forgerl.errors import InputError
 from forgerl.process import BONE, CYLINDER
 from forgerl.rl.agent_file import LAST, load_agent
@@ -15,6 +14,7 @@ from forgerl.rl.presets import preset_for
 from forgerl.rl.selection import held_out_score, held_out_surfaces
 from forgerl.rl.train import train_run
 from forgerl.surrogate.vec_env import TRAINING_SCALES, SurrogateVecEnv
+from tests.cli import assert_usage_error, run_in_process
 from tests.test_surrogate import random_surrogate
 
 
@@ -34,12 +34,13 @@ def members(tmp_path_factory):
     return root, surrogate_file, runs, sac
 
 
-def test_the_ensemble_acts_as_the_mean_of_its_members_and_survives_its_zip(members, tmp_path, capsys):
+def test_the_ensemble_acts_as_the_mean_of_its_members_and_survives_its_zip(members, tmp_path):
     root, surrogate_file, runs, _ = members
     out = tmp_path / "ensemble.zip"
-    assert cli.main(["ensemble-agents", *map(str, runs), "--geometry", "cylinder", "--surrogate", str(surrogate_file),
-                     "--surfaces", "3", "--seed", "5", "--out", str(out), "--json"]) == 0  # in-process: fast
-    figures = json.loads(capsys.readouterr().out)
+    result = run_in_process("ensemble-agents", *map(str, runs), "--geometry", "cylinder", "--surrogate",
+                            str(surrogate_file), "--surfaces", "3", "--seed", "5", "--out", str(out), "--json")
+    assert result.returncode == 0, result.stderr
+    figures = json.loads(result.stdout)
     model, record = load_agent(out, "cylinder")  # an ordinary agent zip of the members' algorithm
     obs = np.random.default_rng(0).uniform(0.0, 1.5, (64, 3)).astype(np.float32)
     each = [load_agent(run, "cylinder")[0].predict(obs, deterministic=True)[0] for run in runs]
@@ -76,7 +77,7 @@ def test_members_that_cannot_be_averaged_are_refused_by_name(members, tmp_path):
         ensemble_agent(runs[:2], BONE)
 
 
-def test_bad_ensemble_input_is_one_line_and_exit_2(members, tmp_path, capsys):
+def test_bad_ensemble_input_is_one_line_and_exit_2(members, tmp_path):
     root, surrogate_file, runs, _ = members
     args = ("ensemble-agents", str(runs[0] / LAST), str(runs[1]), "--geometry", "cylinder", "--surfaces", "2")
     existing = tmp_path / "e.zip"
@@ -84,9 +85,7 @@ def test_bad_ensemble_input_is_one_line_and_exit_2(members, tmp_path, capsys):
     for extra, fragment in (((str(surrogate_file), str(tmp_path / "e.txt")), "must be a new file ending in .zip"),
                             ((str(surrogate_file), str(existing)), "never overwritten"),
                             (("shipped", str(tmp_path / "f.zip")), "trained on another surrogate")):
-        assert cli.main([*args, "--surrogate", extra[0], "--out", extra[1]]) == 2  # in-process: fast
-        (line,) = capsys.readouterr().err.strip().splitlines()
-        assert fragment in line and "Traceback" not in line
+        assert_usage_error(run_in_process(*args, "--surrogate", extra[0], "--out", extra[1]), fragment)
     assert existing.read_text() == "keep" and not (tmp_path / "f.zip").exists()
 
 
