@@ -3,9 +3,10 @@ paragraph written from the numbers (``forgerl report``).
 
 Controllers (``REPORT_CONTROLLERS``): constant rate, the fixed profile, the PID on σ̂ = F/A, the trained agent
 (``ddpg``: the shipped one or ``--agent``), the MPC on measured signals, and the two bounds that see σ, the
-privileged PID and the privileged MPC. An unknown controller name is refused before any run; one that fails on a
-surface (an exception in the controller, a missing model or agent, an FE failure) is reported on that surface,
-and the report still completes.
+privileged PID and the privileged MPC. An unknown controller name, and a ``--model`` or ``--agent`` that is
+missing, of the other geometry or of the wrong kind, are refused before any run; a controller that fails on a
+surface (an exception while it runs, a solver error, an FE failure) is reported on that surface, and the report
+still completes.
 
 Caching: every episode's figures and series are written to ``OUT/cache/`` under a key of (geometry, controller and
 its arguments, backend and its arguments, surface seed and λ_global, SHA-256 of the learned file it loads — the
@@ -102,7 +103,7 @@ def report_surfaces(surfaces: str, seed: int) -> list[tuple[int, float]]:
 def run_report_episode(task: ReportTask) -> dict[str, Any]:
     """One episode as a JSON-ready record: its metrics and the t, v, σ series.
 
-    Any exception of the controller or its set-up (a missing model, a solver error) is caught and recorded: the
+    Any exception of the controller or its set-up (a solver error, an FE failure) is caught and recorded: the
     report must complete and show the failure in its table, whatever went wrong in one row.
     """
     from forgerl.rl.evaluate import run_evaluation_episode
@@ -159,7 +160,24 @@ def report_tasks(
         kwargs = {argument: str(path)} if argument and path is not None else {}
         tasks[name] = [ReportTask(EvaluationTask(geometry, name, kwargs, backend, dict(backend_kwargs), s, x), tag)
                        for s, x in surfaces]
+        if argument:
+            _check_learned_file(name, kwargs, geometry)
     return tasks
+
+
+def _check_learned_file(name: str, kwargs: Mapping[str, Any], geometry: str) -> None:
+    """Set up the controller of a row that loads a learned file once, now: a missing file, one of the other
+    geometry or of the wrong kind is refused (InputError) before any episode runs instead of failing every
+    surface of its row, long after the command was typed. Any other error is left to the episodes, which record
+    it on each surface (``run_report_episode``)."""
+    from forgerl.registry import make_controller
+
+    try:
+        make_controller(name, kwargs).reset(geometry_by_name(geometry))
+    except InputError:
+        raise
+    except Exception:  # noqa: BLE001, S110 - recorded per surface by the episodes (module docstring)
+        pass
 
 
 def run_report(

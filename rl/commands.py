@@ -13,6 +13,7 @@ from forgerl.cli import (
     add_backend_arguments,
     add_controller_arguments,
     backend_from_args,
+    check_mesh_flag,
     controller_from_args,
     positive_int,
 )
@@ -155,7 +156,7 @@ def _configure_validate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=1, help="episodes run in parallel (default 1)")
     p.add_argument("--engine", default="local", help=f"one of: {', '.join(ENGINES)} (default local)")
     p.add_argument("--surrogate", help="surrogate for the same surfaces (default: the run's, else the shipped one)")
-    p.add_argument("--mesh", metavar="NRxNZ", help="FE mesh (default: the geometry's)")
+    p.add_argument("--mesh", metavar="NRxNZ", help="FE mesh (default: 20x32 cylinder, 24x4x4 bone)")
     p.add_argument("--out", type=path_option, help="cache folder of the episodes (default: RUN/validation)")
     p.add_argument("--plot", type=path_option, metavar="DIR", help="write the protocol's figures and JSON into DIR")
 
@@ -213,6 +214,9 @@ def _run_validate(args: argparse.Namespace) -> dict[str, Any]:
         raise InputError(f"--geometry {args.geometry!r} is not allowed; allowed: {', '.join(GEOMETRIES)}")
     check_workers(args.workers)
     check_engine(args.engine)
+    # Before the surrogate arm runs or the cache folder is made: a bad mesh would otherwise surface at the first
+    # FE episode and leave a folder recorded as made with it.
+    check_mesh_flag(args.geometry, args.mesh)
     surfaces = V.protocol_surfaces(args.protocol, args.surfaces, args.seed)
     agent_kwargs, surrogate, out = _validation_inputs(args)
     _, record = load_agent(agent_kwargs.get("agent"), geometry_by_name(args.geometry))  # checks geometry, scaling

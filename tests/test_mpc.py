@@ -213,16 +213,46 @@ def test_report_caches_and_reruns_only_what_is_missing(tmp_path, model_path):
     assert json.loads(_report(tmp_path, str(tmp_path / "changed.npz")).stdout)["episodes_run"] == 2
 
 
-def test_report_completes_when_a_controller_fails(tmp_path):
+def test_report_completes_when_a_controller_fails(tmp_path, model_path, monkeypatch):
     import json
 
-    result = _report(tmp_path, str(tmp_path / "no_such_model.npz"))
+    from forgerl.mpc.controller import MPC
+
+    def solver_error(self, history):
+        raise RuntimeError("IPOPT: restoration failed")
+
+    # Set-up passes (the model is fine), the failure comes while the MPC runs: recorded per surface, not raised.
+    monkeypatch.setattr(MPC, "act", solver_error)
+    result = run_in_process("report", "--geometry", "cylinder", "--backend", "homogeneous", "--surfaces", "2",
+                            "--controllers", "constant-rate,pid,mpc", "--model", model_path, "--out", str(tmp_path),
+                            "--json")
     assert result.returncode == 0, result.stderr
     rows = {r["controller"]: r for r in json.loads(result.stdout)["rows"]}
     assert rows["mpc"]["statuses"] == ["controller_failed"] * 2
-    assert "no surrogate at" in rows["mpc"]["failures"][0]
+    assert "restoration failed" in rows["mpc"]["failures"][0]
     assert rows["pid"]["statuses"] == ["done", "done"]
     assert "controller_failed" in (tmp_path / "report.md").read_text()
+
+
+def test_report_refuses_a_learned_file_it_cannot_use_before_any_run(tmp_path):
+    from forgerl.process import BONE
+
+    homogeneous_grey_box(BONE).save(tmp_path / "bone.npz")
+    bone_agent = Path(__file__).resolve().parents[1] / "rl" / "agents" / "bone.zip"
+    for flag, value, fragment in (("--model", str(tmp_path / "none.npz"), "no surrogate at"),
+                                  ("--model", str(tmp_path / "bone.npz"), "not of the cylinder"),
+                                  ("--agent", str(tmp_path / "none.zip"), "no agent at"),
+                                  ("--agent", str(bone_agent), "not of the cylinder")):
+        out = tmp_path / "report"
+        assert_usage_error(run_in_process("report", "--geometry", "cylinder", "--backend", "homogeneous",
+                                          "--surfaces", "2", "--controllers", "pid,mpc,ddpg", flag, value,
+                                          "--out", str(out), "--json"), fragment)
+        assert not (out / "cache").exists() or not any((out / "cache").iterdir()), flag
+    # A file no requested row loads is not looked at.
+    result = run_in_process("report", "--geometry", "cylinder", "--backend", "homogeneous", "--surfaces", "1",
+                            "--controllers", "pid", "--agent", str(tmp_path / "none.zip"), "--out",
+                            str(tmp_path / "pid_only"), "--json")
+    assert result.returncode == 0, result.stderr
 
 
 def test_report_unknown_controller_is_one_line_before_any_run(tmp_path):

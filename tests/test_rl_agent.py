@@ -222,6 +222,12 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, surrogate_file):
                                       "--out", out), "unknown protocol 'all'")
     assert_usage_error(run_in_process("validate-policy", "shipped", "--geometry", "cylinder", "--protocol", "test",
                                       "--out", out, "--workers", "99"), "--workers must be between 1 and")
+    # A bad mesh is refused before the surrogate arm runs, and no cache folder is left recorded as made with it.
+    for geometry, mesh, fragment in (("cylinder", "3x", "does not parse"), ("bone", "2x2", "a 2D mesh"),
+                                     ("cylinder", "1000x1000", "too fine")):
+        assert_usage_error(run_in_process("validate-policy", "shipped", "--geometry", geometry, "--protocol", "test",
+                                          "--mesh", mesh, "--out", str(tmp_path / "mesh_cache")), mesh, fragment)
+        assert not (tmp_path / "mesh_cache").exists()
 
 
 def test_a_validation_cache_made_by_another_agent_is_refused(tmp_path, short_run, surrogate_file):
