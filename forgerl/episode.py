@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from forgerl.controller import Controller, Diagnosing, SurfaceAware
+from forgerl.errors import InputError
 from forgerl.process import (
     CONTROL_INTERVAL_S,
     NEGATIVE_VELOCITY_REWARD,
@@ -100,6 +101,10 @@ def transition(
     :param press_limit: clip Δv to the press limit (``limited_change``); False only for open-loop programs that
         set the velocity directly (``forgerl simulate``), which no press controller may do.
     """
+    if not math.isfinite(velocity_change_mm_s):
+        # NaN passes every comparison as False: the die would idle at v = NaN to the step limit, unseen.
+        raise InputError(f"die-velocity change {velocity_change_mm_s!r} mm/s is not a finite number; a "
+                         "controller's or agent's action must be one")
     change = limited_change(process.geometry, velocity_change_mm_s) if press_limit else float(velocity_change_mm_s)
     velocity = current.die_velocity_mm_s + change
     try:

@@ -143,7 +143,13 @@ class SurrogateVecEnv(VecEnv):
         return self._observations()
 
     def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.clip(np.asarray(actions, dtype=np.float64).reshape(self.num_envs), -1.0, 1.0)
+        actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs)
+        if not np.isfinite(actions).all():
+            # A NaN action would leave its env idling at v = NaN (no comparison holds) to the step limit.
+            bad = np.flatnonzero(~np.isfinite(actions))
+            raise InputError(f"actions of envs {bad[:5].tolist()} are {actions[bad[:5]].tolist()}; an action must "
+                             "be a finite number (−1 … 1, clipped)")
+        self._actions = np.clip(actions, -1.0, 1.0)
 
     def step_wait(self) -> VecEnvStepReturn:
         g = self.geometry

@@ -120,6 +120,13 @@ def test_negative_velocity_ends_with_penalty():
     assert r == NEGATIVE_VELOCITY_REWARD and terminated and not truncated
 
 
+def test_a_non_finite_action_is_refused():
+    env = CompressionEnv("cylinder", backend="homogeneous")
+    env.reset(seed=0)
+    with pytest.raises(InputError, match="nan mm/s is not a finite number"):
+        env.step(np.array([np.nan], np.float32))
+
+
 class _FailingProcess(HomogeneousProcess):
     def step(self, die_velocity_mm_s):
         raise FESolverError("no convergence", 1.0, 0.01, 0.5, [1.0])

@@ -7,6 +7,7 @@ import pytest
 
 from forgerl.controllers import ConstantStrainRate
 from forgerl.episode import FAILURE_REWARD, draw_surface, run_episode, transition
+from forgerl.errors import InputError
 from forgerl.material.homogeneous import HomogeneousProcess
 from forgerl.process import (
     BONE,
@@ -52,6 +53,13 @@ def test_negative_velocity_ends_the_episode_with_the_penalty():
     assert t.status == "negative_velocity" and len(t.rewards) == 2  # 0.0052 → 0.0022 → −0.0008 mm/s
     assert t.rewards[-1] == NEGATIVE_VELOCITY_REWARD
     assert t.measurements[-1].displacement_mm == t.measurements[-2].displacement_mm  # the press did not move
+
+
+@pytest.mark.parametrize("change", [float("nan"), float("inf"), -float("inf")])
+def test_a_non_finite_velocity_change_is_refused_not_idled_through(change):
+    # NaN compares False with everything: unchecked, the die would idle at v = NaN to the step limit.
+    with pytest.raises(InputError, match=f"die-velocity change {change!r} mm/s is not a finite number"):
+        run_episode(make_process(CYLINDER, "homogeneous"), _Constant(change), _surface())
 
 
 def test_step_limit_truncates():

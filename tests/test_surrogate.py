@@ -140,6 +140,13 @@ def test_vec_env_ends_negative_velocity_with_the_penalty_and_resets():
     assert not dones[1]
 
 
+def test_vec_env_refuses_a_non_finite_action_naming_the_env():
+    vec = SurrogateVecEnv(random_surrogate(CYLINDER, "grey"), 3, seed=0, pool_size=3)
+    vec.reset()
+    with pytest.raises(InputError, match=r"actions of envs \[1\] are \[nan\]"):
+        vec.step(np.array([[0.0], [np.nan], [2.0]], dtype=np.float32))
+
+
 def test_surrogate_process_runs_controllers_and_branches():
     surrogate = random_surrogate(CYLINDER, "grey", seed=2)
     process = SurrogateProcess(surrogate)
