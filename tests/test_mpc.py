@@ -247,7 +247,7 @@ def test_report_refuses_a_learned_file_it_cannot_use_before_any_run(tmp_path):
         assert_usage_error(run_in_process("report", "--geometry", "cylinder", "--backend", "homogeneous",
                                           "--surfaces", "2", "--controllers", "pid,mpc,ddpg", flag, value,
                                           "--out", str(out), "--json"), fragment)
-        assert not (out / "cache").exists() or not any((out / "cache").iterdir()), flag
+        assert not out.exists(), flag
     # A file no requested row loads is not looked at.
     result = run_in_process("report", "--geometry", "cylinder", "--backend", "homogeneous", "--surfaces", "1",
                             "--controllers", "pid", "--agent", str(tmp_path / "none.zip"), "--out",
