@@ -236,7 +236,7 @@ def test_the_open_loop_error_by_die_position_finds_an_error_at_one_place_in_the_
 
     dataset, geometry = D.load(tiny_dataset)
     iv = D.intervals(dataset, geometry, [r["rollout_id"] for r in dataset.rollouts])
-    end = (iv.d0 + iv.v * iv.dt) / geometry.stroke_mm
+    end = iv.end_displacement() / geometry.stroke_mm
     place = (end >= 0.4) & (end < 0.45)
     assert place.any()
     rows = by_position(iv, {"sigma": iv.sigma() + 0.5 * place, "force": iv.force + 3000.0 * place},
@@ -262,7 +262,7 @@ def test_contact_events_are_where_most_rollouts_jump_and_give_a_sharp_step(tiny_
     dataset, geometry = D.load(tiny_dataset)
     iv = D.intervals(dataset, geometry, [r["rollout_id"] for r in dataset.rollouts])
     assert contact_events(iv, geometry.stroke_mm) == ()
-    end = (iv.d0 + iv.v * iv.dt) / geometry.stroke_mm
+    end = iv.end_displacement() / geometry.stroke_mm
     jumped = dataclasses.replace(iv, force=np.where(end > 0.55, 1.1, 1.0) * iv.force)
     (event,) = contact_events(jumped, geometry.stroke_mm)
     assert 0.55 <= event <= 0.55 + np.max(iv.v * iv.dt) / geometry.stroke_mm
